@@ -1,0 +1,223 @@
+"""The builder: a scene and per-vehicle values -> NumPy geometry, topology and state.
+
+Everything here is plain NumPy, vectorised over the batch axis (first axis, B);
+:mod:`taichi_vehicle.fields` copies the result into Taichi fields.
+
+Groups: 0..3 are the wheels (front right, front left, rear right, rear left:
+x = +hl, +hl, -hl, -hl; y = -hw, +hw, -hw, +hw), 4 is the body.
+Points: wheel w's rim points are ``w*n_rim + r``; the body's 8 axle points follow,
+wheel w's two axle ends being ``4*n_rim + 2*w`` (y - half_axle) and ``+ 1`` (y + half_axle).
+Springs: each rim point to both axle points of its wheel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .scene import SCHEMA, Key, Scene, SceneError
+
+N_WHEELS = 4
+N_GROUPS = 5
+BODY = 4
+WHEEL_SIGNS = np.array([[1, -1], [1, 1], [-1, -1], [-1, 1]], dtype=float)  # (x, y) corner signs
+
+
+@dataclass
+class Batch:
+    """NumPy arrays describing B vehicles; shapes are given batch axis first."""
+
+    n_vehicles: int
+    n_rim: int
+    rim_offset: np.ndarray       # (B, 4, n_rim, 3) body-frame rim offsets from the wheel's COM
+    rim_mass: np.ndarray         # (B, 4) mass of one rim point of each wheel
+    axle_offset: np.ndarray      # (B, 8, 3) body-frame axle-point offsets from the body's COM
+    axle_mass: np.ndarray        # (B, 8)
+    axle_axis: np.ndarray        # (B, 4, 3) body-frame unit axle direction of each wheel
+    spring_rest: np.ndarray      # (B, 4, n_rim, 2) rest length of rim point -> axle end 0/1
+    spring_stiffness: np.ndarray  # (B,)
+    spring_damping: np.ndarray   # (B,)
+    group_mass: np.ndarray       # (B, 5)
+    group_inertia: np.ndarray    # (B, 5, 3, 3) body-frame inertia tensor about the COM
+    ground_params: np.ndarray    # (B, P) in the order of scene.ground_expr.param_names
+    ground_stiffness: np.ndarray  # (B,)
+    ground_friction: np.ndarray  # (B,)
+    ground_damping: np.ndarray   # (B,)
+    ground_friction_reg: np.ndarray  # (B,)
+    gravity: np.ndarray          # (B,)
+    max_speed: np.ndarray        # (B,)
+    # initial state
+    x: np.ndarray                # (B, 5, 3) group centres of mass
+    v: np.ndarray                # (B, 5, 3)
+    L: np.ndarray                # (B, 5, 3) angular momentum about each COM
+    R: np.ndarray                # (B, 5, 3, 3) orientation (body frame -> world)
+    # control
+    wheel_torque: np.ndarray     # (B, 4)
+    drive_mode: np.ndarray       # (B,) int: 0 axle, 1 external_world_y
+    values: dict = field(default_factory=dict)  # the per-vehicle value arrays used, by dotted key
+
+    @property
+    def n_points(self) -> int:
+        return N_WHEELS * self.n_rim + 8
+
+    def springs(self) -> np.ndarray:
+        """(n_springs, 2) point indices (rim point, axle point) of every spring."""
+        w, r, side = np.meshgrid(np.arange(4), np.arange(self.n_rim), np.arange(2), indexing="ij")
+        rim = (w * self.n_rim + r).ravel()
+        axle = (N_WHEELS * self.n_rim + 2 * w + side).ravel()
+        return np.stack([rim, axle], axis=1)
+
+    def point_group(self) -> np.ndarray:
+        """(n_points,) the group (0..3 wheel, 4 body) each point belongs to."""
+        return np.concatenate([np.repeat(np.arange(4), self.n_rim), np.full(8, BODY)])
+
+    def point_mass(self) -> np.ndarray:
+        """(B, n_points) mass of every point."""
+        return np.concatenate([np.repeat(self.rim_mass, self.n_rim, axis=1), self.axle_mass], axis=1)
+
+    def point_offsets(self) -> np.ndarray:
+        """(B, n_points, 3) body-frame offset of every point from its group's COM."""
+        B = self.n_vehicles
+        return np.concatenate([self.rim_offset.reshape(B, -1, 3), self.axle_offset], axis=1)
+
+
+def rotation_y(deg: np.ndarray) -> np.ndarray:
+    """(B, 3, 3) rotations by ``deg`` degrees about +y."""
+    a = np.radians(deg)
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros(a.shape + (3, 3))
+    R[..., 0, 0] = c
+    R[..., 0, 2] = s
+    R[..., 1, 1] = 1.0
+    R[..., 2, 0] = -s
+    R[..., 2, 2] = c
+    return R
+
+
+def inertia(offsets: np.ndarray, masses: np.ndarray) -> np.ndarray:
+    """Inertia tensor sum m (|r|^2 I - r r^T); offsets (..., n, 3), masses (..., n)."""
+    r2 = np.einsum("...ni,...ni->...n", offsets, offsets)
+    I = np.einsum("...n,...n->...", masses, r2)[..., None, None] * np.eye(3)
+    return I - np.einsum("...n,...ni,...nj->...ij", masses, offsets, offsets)
+
+
+def _per_vehicle_shape(spec: Key) -> tuple:
+    return {"vec3": (3,), "torque": (4,)}.get(spec.kind, ())
+
+
+def resolve_values(scene: Scene, n: int, per_vehicle: dict | None) -> dict:
+    """Arrays of B values for every per-vehicle key: given ones checked, others broadcast."""
+    per_vehicle = dict(per_vehicle or {})
+    allowed = scene.per_vehicle_keys()
+    out = {}
+    for key in allowed:
+        sec, _, name = key.partition(".")
+        spec = Key("float", 0.0) if name.startswith("params.") else SCHEMA[sec][name]
+        default = scene[key]
+        if spec.kind == "spin":
+            shape = (3,) if isinstance(default, tuple) or np.ndim(per_vehicle.get(key, 0.0)) == 2 else ()
+        else:
+            shape = _per_vehicle_shape(spec)
+        if key in per_vehicle:
+            arr = np.asarray(per_vehicle.pop(key), dtype=float)
+            if spec.kind == "torque" and arr.ndim == 1:
+                arr = np.repeat(arr[:, None], 4, axis=1)
+            if arr.shape != (n,) + shape:
+                raise SceneError(f"per-vehicle {key}: expected shape {(n,) + shape}, got {arr.shape}")
+        else:
+            d = np.asarray(default, dtype=float)
+            if spec.kind == "torque" and d.ndim == 0:
+                d = np.full(4, float(d))
+            if spec.kind == "spin" and shape == (3,) and d.ndim == 0:
+                raise SceneError(f"per-vehicle {key}: mixing scalar and vector spins")
+            arr = np.broadcast_to(d, (n,) + shape).copy()
+        bad = ~np.isfinite(arr)
+        if spec.lo is not None:
+            bad |= (arr <= spec.lo) if spec.lo_open else (arr < spec.lo)
+        if spec.hi is not None:
+            bad |= arr > spec.hi
+        if bad.any():
+            i = int(np.argwhere(bad)[0][0])
+            raise SceneError(f"per-vehicle {key}: vehicle {i} has {arr[i]!r}, must be {spec.range_text()}")
+        out[key] = arr
+    if per_vehicle:
+        k = next(iter(per_vehicle))
+        from .scene import _suggest
+        raise SceneError(f"per-vehicle key {k!r} cannot vary per vehicle{_suggest(k, allowed)}; "
+                         f"keys that can: {', '.join(allowed)}")
+    return out
+
+
+def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict | None = None) -> Batch:
+    """Build B vehicles from ``scene``; ``per_vehicle`` maps dotted keys to arrays of B values."""
+    B = int(n_vehicles if n_vehicles is not None else scene["run.vehicles"])
+    if B < 1:
+        raise SceneError(f"n_vehicles = {B}: must be >= 1")
+    val = resolve_values(scene, B, per_vehicle)
+    V = lambda k: val[k]  # noqa: E731
+    n_rim = scene["vehicle.rim_points"]
+    radius, hl, hw, ha = (V(f"vehicle.{k}") for k in ("wheel_radius", "half_length", "half_width", "half_axle"))
+
+    # Geometry in the body frame (vehicle level, x forward, z up).
+    phi = 2 * np.pi * np.arange(n_rim) / n_rim
+    circle = np.stack([np.cos(phi), np.zeros_like(phi), np.sin(phi)], axis=1)  # (n_rim, 3)
+    rim_offset = np.broadcast_to(radius[:, None, None, None] * circle, (B, 4, n_rim, 3)).copy()
+    corner = np.zeros((B, 4, 3))
+    corner[..., 0] = WHEEL_SIGNS[:, 0] * hl[:, None]
+    corner[..., 1] = WHEEL_SIGNS[:, 1] * hw[:, None]
+    axle = np.repeat(corner, 2, axis=1)                      # (B, 8, 3)
+    axle[:, 0::2, 1] -= ha[:, None]
+    axle[:, 1::2, 1] += ha[:, None]
+    rim_mass = np.repeat((V("vehicle.wheel_mass") / n_rim)[:, None], 4, axis=1)
+    axle_mass = np.repeat((V("vehicle.body_mass") / 8)[:, None], 8, axis=1)
+    body_com = np.einsum("bn,bni->bi", axle_mass, axle) / axle_mass.sum(1)[:, None]
+    axle_offset = axle - body_com[:, None, :]
+    wheel_com_body = corner - body_com[:, None, :]           # rim points are symmetric about the centre
+    # rest lengths: rim point (world = wheel centre + offset) to both axle ends, at rest
+    rim_pos = corner[:, :, None, :] + rim_offset              # (B, 4, n_rim, 3)
+    ends = axle.reshape(B, 4, 2, 3)
+    spring_rest = np.linalg.norm(rim_pos[:, :, :, None, :] - ends[:, :, None, :, :], axis=-1)
+    axis_vec = ends[:, :, 1] - ends[:, :, 0]
+    axle_axis = axis_vec / np.linalg.norm(axis_vec, axis=-1, keepdims=True)
+
+    group_mass = np.concatenate([rim_mass * n_rim, axle_mass.sum(1, keepdims=True)], axis=1)
+    group_inertia = np.concatenate([
+        inertia(rim_offset, np.repeat(rim_mass[:, :, None], n_rim, axis=2)),
+        inertia(axle_offset, axle_mass)[:, None],
+    ], axis=1)
+
+    # Initial pose and motion in the world frame.
+    R0 = rotation_y(V("initial.pitch"))                       # (B, 3, 3)
+    pos = V("initial.position")
+    x = np.empty((B, 5, 3))
+    x[:, BODY] = pos
+    x[:, :4] = pos[:, None, :] + np.einsum("bij,bwj->bwi", R0, wheel_com_body - 0.0)
+    w_body = V("initial.body_spin")
+    v = V("initial.velocity")[:, None, :] + np.cross(w_body[:, None, :], x - pos[:, None, :])
+    spin = V("initial.wheel_spin")
+    omega = np.repeat(w_body[:, None, :], 5, axis=1)
+    if spin.ndim == 2:                                        # world angular velocity of each wheel
+        omega[:, :4] = spin[:, None, :]
+    else:
+        axle_world = np.einsum("bij,bwj->bwi", R0, axle_axis)
+        omega[:, :4] += spin[:, None, None] * axle_world
+    R = np.repeat(R0[:, None], 5, axis=1)
+    I_world = np.einsum("bgij,bgjk,bglk->bgil", R, group_inertia, R)
+    L = np.einsum("bgij,bgj->bgi", I_world, omega)
+
+    expr = scene.ground_expr
+    P = len(expr.param_names)
+    gp = np.stack([V(f"ground.params.{p}") for p in expr.param_names], axis=1) if P else np.zeros((B, 1))
+    drive = {"axle": 0, "external_world_y": 1}[scene["control.drive"]]
+    return Batch(
+        n_vehicles=B, n_rim=n_rim, rim_offset=rim_offset, rim_mass=rim_mass,
+        axle_offset=axle_offset, axle_mass=axle_mass, axle_axis=axle_axis, spring_rest=spring_rest,
+        spring_stiffness=V("vehicle.spring_stiffness"), spring_damping=V("vehicle.spring_damping"),
+        group_mass=group_mass, group_inertia=group_inertia, ground_params=gp,
+        ground_stiffness=V("ground.stiffness"), ground_friction=V("ground.friction"),
+        ground_damping=V("ground.damping"), ground_friction_reg=V("ground.friction_reg"),
+        gravity=V("vehicle.gravity"), max_speed=V("run.max_speed"),
+        x=x, v=v, L=L, R=R, wheel_torque=V("control.wheel_torque"),
+        drive_mode=np.full(B, drive, dtype=np.int32), values=val,
+    )

@@ -1,0 +1,42 @@
+"""Turn a :class:`GroundExpr` into an importable module of Taichi functions.
+
+Taichi compiles kernels from their Python source, so generated code must live in
+a real file: it is written once per expression (named by its hash) under the
+cache folder ``$TAICHI_VEHICLE_CACHE`` (default ``~/.cache/taichi_vehicle``).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from .expr import GroundExpr, taichi_source
+
+
+def cache_dir() -> Path:
+    root = os.environ.get("TAICHI_VEHICLE_CACHE") or Path.home() / ".cache" / "taichi_vehicle"
+    path = Path(root) / "grounds"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def ground_module(g: GroundExpr):
+    """Import (writing first if needed) the module holding ``ground_H``/``ground_H_grad``."""
+    name = f"taichi_vehicle_ground_{g.key}"
+    if name in sys.modules:
+        return sys.modules[name]
+    src = taichi_source(g)
+    path = cache_dir() / f"{name}.py"
+    if not path.exists() or path.read_text() != src:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(src)
+        os.replace(tmp, path)
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod

@@ -1,0 +1,253 @@
+"""Safe parsing of ground expressions H(x, y, z; params) and exact gradients.
+
+A ground expression is a string such as ``"z - A*cos(k*x)"``. It is parsed with
+Python's :mod:`ast` (never ``eval``), checked against a whitelist of names,
+numbers, operators and math functions, converted to a SymPy expression,
+differentiated symbolically, reduced by common-subexpression elimination and
+printed as Taichi (``ti.func``) and NumPy source code.
+"""
+
+from __future__ import annotations
+
+import ast
+import difflib
+import hashlib
+from dataclasses import dataclass, field
+
+import sympy as sp
+
+COORDS = ("x", "y", "z")
+CONSTANTS = {"pi": sp.pi, "e": sp.E}
+FUNCTIONS = {
+    "sin": sp.sin, "cos": sp.cos, "tan": sp.tan,
+    "asin": sp.asin, "acos": sp.acos, "atan": sp.atan, "atan2": sp.atan2,
+    "sinh": sp.sinh, "cosh": sp.cosh, "tanh": sp.tanh,
+    "exp": sp.exp, "log": sp.log, "sqrt": sp.sqrt, "abs": sp.Abs,
+}
+_BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
+
+
+class GroundExpressionError(ValueError):
+    """A ground expression that is malformed or uses something not allowed."""
+
+
+@dataclass(frozen=True)
+class GroundExpr:
+    """A parsed ground: ``H`` and its gradient as SymPy expressions.
+
+    ``param_names`` fixes the order of the per-vehicle parameter vector ``p``.
+    """
+
+    source: str
+    H: sp.Expr
+    grad: tuple[sp.Expr, sp.Expr, sp.Expr]
+    param_names: tuple[str, ...]
+    symbols: dict = field(repr=False, compare=False, default_factory=dict)
+
+    @property
+    def key(self) -> str:
+        """A hash naming the compiled code (expression and parameter order)."""
+        text = f"{sp.srepr(self.H)}|{','.join(self.param_names)}"
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _fail(source: str, node: ast.AST | None, what: str, where: str,
+          extra: str = "") -> GroundExpressionError:
+    seg = ast.get_source_segment(source, node) if node is not None else None
+    col = getattr(node, "col_offset", None)
+    token = f" '{seg}'" if seg else ""
+    at = f" at column {col + 1}" if col is not None else ""
+    return GroundExpressionError(f"{where}: {what}{token}{at} in H = \"{source}\"{extra}")
+
+
+def parse_ground(source: str, param_names, where: str = "ground.H") -> GroundExpr:
+    """Parse ``source`` into a :class:`GroundExpr`.
+
+    ``param_names`` are the names the expression may use besides x, y, z, pi, e
+    and the whitelisted functions. Raises :class:`GroundExpressionError` naming
+    the offending token on anything else.
+    """
+    if not isinstance(source, str) or not source.strip():
+        raise GroundExpressionError(f"{where}: must be a non-empty string expression of x, y, z")
+    param_names = tuple(param_names)
+    for name in param_names:
+        if not name.isidentifier() or name in COORDS or name in CONSTANTS or name in FUNCTIONS:
+            raise GroundExpressionError(f"{where}: parameter name '{name}' is not allowed")
+    try:
+        tree = ast.parse(source.strip(), mode="eval")
+    except SyntaxError as exc:
+        raise GroundExpressionError(
+            f"{where}: syntax error at column {exc.offset}: {exc.msg} in H = \"{source}\"") from None
+    src = source.strip()
+    syms = {n: sp.Symbol(n, real=True) for n in COORDS + param_names}
+    allowed = sorted(set(COORDS) | set(param_names) | set(CONSTANTS))
+
+    def conv(node):
+        if isinstance(node, ast.Expression):
+            return conv(node.body)
+        if isinstance(node, ast.Constant):
+            if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
+                raise _fail(src, node, "only numbers are allowed as constants, not", where)
+            return sp.Integer(node.value) if isinstance(node.value, int) else sp.Float(node.value)
+        if isinstance(node, ast.Name):
+            if node.id in syms:
+                return syms[node.id]
+            if node.id in CONSTANTS:
+                return CONSTANTS[node.id]
+            hint = difflib.get_close_matches(node.id, allowed + list(FUNCTIONS), n=1)
+            more = f" (did you mean '{hint[0]}'?)" if hint else ""
+            raise _fail(src, node, "unknown name", where,
+                        f"{more}; allowed names: {', '.join(allowed)} and parameters in [ground.params]")
+        if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
+            a, b = conv(node.left), conv(node.right)
+            op = type(node.op)
+            if op is ast.Add:
+                return a + b
+            if op is ast.Sub:
+                return a - b
+            if op is ast.Mult:
+                return a * b
+            if op is ast.Div:
+                return a / b
+            return a ** b
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+            v = conv(node.operand)
+            return -v if isinstance(node.op, ast.USub) else v
+        if isinstance(node, ast.Call):
+            if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS:
+                raise _fail(src, node.func, "call of a function not in the whitelist "
+                            f"({', '.join(sorted(FUNCTIONS))}):", where)
+            if node.keywords:
+                raise _fail(src, node, "keyword arguments are not allowed:", where)
+            nargs = 2 if node.func.id == "atan2" else 1
+            if len(node.args) != nargs:
+                raise _fail(src, node, f"{node.func.id} takes {nargs} argument(s):", where)
+            return FUNCTIONS[node.func.id](*[conv(a) for a in node.args])
+        raise _fail(src, node, f"{type(node).__name__} is not allowed:", where)
+
+    H = sp.sympify(conv(tree))
+    used = {s.name for s in H.free_symbols}
+    unused = [n for n in param_names if n not in used]
+    if unused:
+        raise GroundExpressionError(
+            f"{where}: parameter(s) {', '.join(unused)} given but not used in H = \"{source}\"")
+    grad = tuple(sp.diff(H, syms[c]) for c in COORDS)
+    return GroundExpr(src, H, grad, param_names, syms)
+
+
+# --------------------------------------------------------------------------------------
+# Code printing
+# --------------------------------------------------------------------------------------
+_TI_FUNCS = {
+    "sin": "ti.sin", "cos": "ti.cos", "tan": "ti.tan", "asin": "ti.asin", "acos": "ti.acos",
+    "atan": "_atan", "atan2": "ti.atan2", "sinh": "_sinh", "cosh": "_cosh", "tanh": "ti.tanh",
+    "exp": "ti.exp", "log": "ti.log", "Abs": "ti.abs", "sign": "_sign",
+}
+_NP_FUNCS = {
+    "sin": "np.sin", "cos": "np.cos", "tan": "np.tan", "asin": "np.arcsin", "acos": "np.arccos",
+    "atan": "np.arctan", "atan2": "np.arctan2", "sinh": "np.sinh", "cosh": "np.cosh",
+    "tanh": "np.tanh", "exp": "np.exp", "log": "np.log", "Abs": "np.abs", "sign": "np.sign",
+}
+
+
+def _print(expr, names: dict, backend: str) -> str:
+    """Print a SymPy expression as Taichi (``backend='ti'``) or NumPy source."""
+    funcs = _TI_FUNCS if backend == "ti" else _NP_FUNCS
+    sqrt = "ti.sqrt" if backend == "ti" else "np.sqrt"
+    p = lambda e: _print(e, names, backend)  # noqa: E731
+    if expr.is_Symbol:
+        return names[expr.name]
+    if expr is sp.pi:
+        return repr(float(sp.pi))
+    if expr is sp.E:
+        return repr(float(sp.E))
+    if expr.is_Integer or expr.is_Float or expr.is_Rational:
+        return f"({float(expr)!r})"
+    if expr.is_Add:
+        return "(" + " + ".join(p(a) for a in expr.args) + ")"
+    if expr.is_Mul:
+        num, den = [], []
+        for a in expr.args:
+            if a.is_Pow and a.exp.is_Number and a.exp < 0:
+                den.append(sp.Pow(a.base, -a.exp))
+            elif a.is_Rational and not a.is_Integer:
+                num.append(sp.Integer(a.p))
+                den.append(sp.Integer(a.q))
+            else:
+                num.append(a)
+        top = " * ".join(p(a) for a in num) if num else "(1.0)"
+        if not den:
+            return "(" + top + ")"
+        return "(" + top + " / (" + " * ".join(p(a) for a in den) + "))"
+    if expr.is_Pow:
+        b, ex = expr.args
+        if ex == sp.Rational(1, 2):
+            return f"{sqrt}({p(b)})"
+        if ex == sp.Rational(-1, 2):
+            return f"((1.0) / {sqrt}({p(b)}))"
+        if ex.is_Integer and 0 < int(ex) <= 4:
+            return "(" + " * ".join([p(b)] * int(ex)) + ")"
+        if ex.is_Integer and -4 <= int(ex) < 0:
+            return "((1.0) / (" + " * ".join([p(b)] * -int(ex)) + "))"
+        return f"({p(b)} ** {p(ex)})"
+    if expr.is_Function:
+        name = type(expr).__name__
+        if name not in funcs:
+            raise GroundExpressionError(f"cannot print function {name}")
+        return f"{funcs[name]}(" + ", ".join(p(a) for a in expr.args) + ")"
+    raise GroundExpressionError(f"cannot print {expr!r}")
+
+
+def _body(g: GroundExpr, backend: str, with_grad: bool, indent: str) -> list[str]:
+    names = {c: c for c in COORDS}
+    for i, n in enumerate(g.param_names):
+        names[n] = f"p[{i}]" if backend == "ti" else f"p[..., {i}]"
+    exprs = [g.H, *g.grad] if with_grad else [g.H]
+    subs, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("t_"))
+    lines = []
+    for sym, e in subs:
+        names[sym.name] = sym.name
+        lines.append(f"{indent}{sym.name} = {_print(e, names, backend)}")
+    outs = [_print(e, names, backend) for e in reduced]
+    if backend == "ti":
+        # Make every result a real expression even when it is a constant.
+        outs = [f"{o} + 0.0 * x" for o in outs]
+    lines.append(f"{indent}return " + ", ".join(outs))
+    return lines
+
+
+def taichi_source(g: GroundExpr) -> str:
+    """Source of a module with ``ground_H(x, y, z, p)`` and ``ground_H_grad``."""
+    out = [
+        f'"""Generated from H = {g.source!r}; parameters {list(g.param_names)}. Do not edit."""',
+        "import taichi as ti", "", "",
+        "@ti.func", "def _sign(v):", "    return ti.select(v > 0, 1.0, ti.select(v < 0, -1.0, 0.0))", "", "",
+        "@ti.func", "def _atan(v):", "    return ti.atan2(v, 1.0)", "", "",
+        "@ti.func", "def _sinh(v):", "    return 0.5 * (ti.exp(v) - ti.exp(-v))", "", "",
+        "@ti.func", "def _cosh(v):", "    return 0.5 * (ti.exp(v) + ti.exp(-v))", "", "",
+        "@ti.func", "def ground_H(x, y, z, p):", '    """H(x, y, z) for parameter vector p."""',
+        *_body(g, "ti", False, "    "), "", "",
+        "@ti.func", "def ground_H_grad(x, y, z, p):",
+        '    """H and its exact gradient (dH/dx, dH/dy, dH/dz)."""',
+        *_body(g, "ti", True, "    "), "",
+    ]
+    return "\n".join(out)
+
+
+def numpy_function(g: GroundExpr):
+    """A NumPy function ``f(x, y, z, p) -> (H, Hx, Hy, Hz)``; ``p`` is (..., P)."""
+    import numpy as np
+
+    lines = ["def ground_H_grad(x, y, z, p):", *_body(g, "np", True, "    ")]
+    ns = {"np": np}
+    code = compile("\n".join(lines), f"<ground {g.key}>", "exec")
+    exec(code, ns)  # the code is printed from a whitelisted SymPy tree, not user text
+    fn = ns["ground_H_grad"]
+
+    def wrapped(x, y, z, p):
+        x, y, z = (np.asarray(v, dtype=float) for v in (x, y, z))
+        p = np.asarray(p, dtype=float)
+        shape = np.broadcast_shapes(x.shape, y.shape, z.shape)
+        return tuple(np.broadcast_to(np.asarray(v, dtype=float) + 0.0 * x, shape) for v in fn(x, y, z, p))
+
+    return wrapped

@@ -1,0 +1,53 @@
+"""Per-frame records of a run: time, body centre of mass, velocity, wheel spin, points."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Records:
+    """Frames recorded so far; frame 0 is the state the run started from.
+
+    Arrays (``as_arrays``): ``t (F,)``, ``body_com (F, B, 3)``, ``body_vel (F, B, 3)``,
+    ``wheel_spin (F, B, 4)`` (angular speed of each wheel about its axle, rad/s) and,
+    when recorded, ``points (F, B, n_points, 3)``.
+    """
+
+    dt_frame: float
+    t0: float
+    parts: dict = field(default_factory=dict)
+
+    @classmethod
+    def start(cls, sim, points: bool) -> "Records":
+        rec = cls(dt_frame=sim.steps_per_frame * sim.dt, t0=sim.time)
+        st = sim.body_state()
+        R = st["R"][:, 4]
+        axis = np.einsum("bij,bwj->bwi", R, sim.batch.axle_axis)
+        spin = np.einsum("bwi,bwi->bw", st["omega"][:, :4], axis)
+        rec.parts = {"body_com": [st["x"][None, :, 4]], "body_vel": [st["v"][None, :, 4]],
+                     "wheel_spin": [spin[None]]}
+        if points:
+            rec.parts["points"] = [sim.points()[None]]
+        return rec
+
+    def append(self, sim, new: dict, points: bool) -> None:
+        for k, v in new.items():
+            self.parts[k].append(v)
+        if points:
+            self.parts["points"].append(sim.points()[None])
+
+    @property
+    def n_frames(self) -> int:
+        return sum(len(p) for p in self.parts["body_com"])
+
+    def as_arrays(self) -> dict:
+        out = {k: np.concatenate(v) for k, v in self.parts.items()}
+        out["t"] = self.t0 + self.dt_frame * np.arange(self.n_frames)
+        return out
+
+    def speed(self) -> np.ndarray:
+        """(F, B) speed of the body's centre of mass."""
+        return np.linalg.norm(np.concatenate(self.parts["body_vel"]), axis=-1)

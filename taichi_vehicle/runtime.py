@@ -1,0 +1,18 @@
+"""Initialising Taichi: done by the CLI's main() or a test fixture, never at import."""
+
+from __future__ import annotations
+
+import taichi as ti
+
+ARCHS = {"cpu": "cpu", "cuda": "cuda", "vulkan": "vulkan"}
+
+
+def init(arch: str = "cpu", fp: int | str = 64, **kwargs) -> None:
+    """``ti.init`` with the chosen backend and default float precision (32 or 64)."""
+    fp = str(fp).lstrip("f")
+    if fp not in ("32", "64"):
+        raise ValueError(f"fp = {fp!r}: must be 32 or 64")
+    if arch not in ARCHS:
+        raise ValueError(f"arch = {arch!r}: must be one of {', '.join(ARCHS)}")
+    kwargs.setdefault("log_level", ti.WARN)
+    ti.init(arch=getattr(ti, ARCHS[arch]), default_fp=ti.f32 if fp == "32" else ti.f64, **kwargs)
