@@ -15,6 +15,12 @@ import taichi as ti
 from .builder import Batch
 
 
+def _put(f, arr) -> None:
+    """Copy a NumPy array into field ``f``, cast to the field's dtype."""
+    dt = {ti.f32: np.float32, ti.f64: np.float64, ti.i32: np.int32}[f.dtype]
+    f.from_numpy(np.ascontiguousarray(arr, dtype=dt))
+
+
 def _vec(n, dtype, shape):
     return ti.Vector.field(n, dtype, shape=shape)
 
@@ -63,26 +69,27 @@ class Model:
 
     def load(self, b: Batch):
         """Copy a :class:`Batch`'s parameters into the fields."""
-        self.rim_offset.from_numpy(b.rim_offset)
-        self.rim_mass.from_numpy(b.rim_mass)
-        self.axle_offset.from_numpy(b.axle_offset)
-        self.axle_mass.from_numpy(b.axle_mass)
-        self.axle_axis.from_numpy(b.axle_axis)
-        self.spring_rest.from_numpy(b.spring_rest)
-        self.spring_stiffness.from_numpy(b.spring_stiffness)
-        self.spring_damping.from_numpy(b.spring_damping)
-        self.inv_mass.from_numpy(1.0 / b.group_mass)
-        self.inv_inertia.from_numpy(np.linalg.inv(b.group_inertia))
-        self.ground_params.from_numpy(b.ground_params)
+        _put(self.rim_offset, b.rim_offset)
+        _put(self.rim_mass, b.rim_mass)
+        _put(self.axle_offset, b.axle_offset)
+        _put(self.axle_mass, b.axle_mass)
+        _put(self.axle_axis, b.axle_axis)
+        _put(self.spring_rest, b.spring_rest)
+        _put(self.spring_stiffness, b.spring_stiffness)
+        _put(self.spring_damping, b.spring_damping)
+        _put(self.inv_mass, 1.0 / b.group_mass)
+        _put(self.inv_inertia, np.linalg.inv(b.group_inertia))
+        _put(self.ground_params, b.ground_params)
         for k in ("ground_stiffness", "ground_friction", "ground_damping", "ground_friction_reg",
                   "gravity", "max_speed"):
-            getattr(self, k).from_numpy(getattr(b, k))
+            _put(getattr(self, k), getattr(b, k))
 
-    def set(self, name: str, values):
-        """Set one per-vehicle parameter field from an array of B values (or one value)."""
+    def set(self, name: str, values) -> None:
+        """Set one per-vehicle parameter field, e.g. ``set("ground_friction", mu)``, from
+        an array of B values (or one value, broadcast)."""
         f = getattr(self, name)
-        arr = np.broadcast_to(np.asarray(values, dtype=float), f.shape + tuple(getattr(f, "n", None) and (f.n,) or ()))
-        f.from_numpy(np.ascontiguousarray(arr))
+        shape = f.shape + ((f.n,) if isinstance(f, ti.MatrixField) else ())
+        _put(f, np.broadcast_to(np.asarray(values, dtype=float), shape))
 
 
 @ti.data_oriented
@@ -114,13 +121,13 @@ class State:
 
     def load(self, b: Batch):
         """Set the state to a :class:`Batch`'s initial state."""
-        self.x.from_numpy(b.x)
-        self.v.from_numpy(b.v)
-        self.L.from_numpy(b.L)
-        self.R.from_numpy(b.R)
+        _put(self.x, b.x)
+        _put(self.v, b.v)
+        _put(self.L, b.L)
+        _put(self.R, b.R)
         inv_I = np.linalg.inv(b.group_inertia)
         omega = np.einsum("bgij,bgjk,bglk,bgl->bgi", b.R, inv_I, b.R, b.L)
-        self.omega.from_numpy(omega)
+        _put(self.omega, omega)
         self.status.fill(0)
         self.diverged_step.fill(-1)
 
@@ -143,8 +150,8 @@ class Control:
         B = batch.n_vehicles
         self.wheel_torque = ti.field(dtype, (B, 4))
         self.drive_mode = ti.field(ti.i32, B)
-        self.wheel_torque.from_numpy(batch.wheel_torque)
-        self.drive_mode.from_numpy(batch.drive_mode)
+        _put(self.wheel_torque, batch.wheel_torque)
+        _put(self.drive_mode, batch.drive_mode)
 
     def set_wheel_torque(self, torque):
         """Set the drive torque: one value, (B,) per vehicle or (B, 4) per wheel."""
@@ -152,4 +159,4 @@ class Control:
         B = self.wheel_torque.shape[0]
         if t.ndim == 1:
             t = t[:, None]
-        self.wheel_torque.from_numpy(np.ascontiguousarray(np.broadcast_to(t, (B, 4))))
+        _put(self.wheel_torque, np.ascontiguousarray(np.broadcast_to(t, (B, 4))))

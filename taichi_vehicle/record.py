@@ -19,6 +19,7 @@ class Records:
     dt_frame: float
     t0: float
     parts: dict = field(default_factory=dict)
+    physics_s: float = 0.0   # wall time spent stepping
 
     @classmethod
     def start(cls, sim, points: bool) -> "Records":

@@ -8,6 +8,8 @@ buffer, and writes its state back at the end of the launch.
 """
 
 
+import time
+
 import numpy as np
 import taichi as ti
 
@@ -188,6 +190,11 @@ class Simulator:
             s.X[b, 4 * self.n_rim + j] = s.x[b, BODY] + s.R[b, BODY] @ m.axle_offset[b, j]
 
     # ------------------------------------------------------------------ host API
+    def compile(self) -> None:
+        """Compile the kernels now (a launch that advances nothing)."""
+        self._advance(0, 1, self.dt, self.step_count)
+        self._write_points()
+
     @property
     def time(self) -> float:
         return self.step_count * self.dt
@@ -220,18 +227,21 @@ class Simulator:
             self.step_count += int(n_steps)
 
     def run(self, n_frames: int | None = None, points: bool = False, on_frames=None,
-            chunk_frames: int | None = None) -> Records:
-        """Run the scene (``n_frames`` frames, default its whole duration) and return
-        :class:`Records`, frame 0 being the initial state. ``on_frames(records, new)``
-        is called after each chunk (progress, rendering); ``points`` also records
-        every point's position at every frame."""
+            chunk_frames: int | None = None, records: Records | None = None) -> Records:
+        """Run ``n_frames`` frames (default: the scene's whole duration) and return
+        :class:`Records` (frame 0 is the state the run started from). Frames are
+        appended to ``records`` if given, so an interrupted run keeps what it did.
+        ``on_frames(records, k)`` is called after each chunk of k frames (progress,
+        rendering); ``points`` also records every point's position at every frame."""
         n_frames = self.scene.n_frames if n_frames is None else int(n_frames)
-        rec = Records.start(self, points)
+        rec = records if records is not None else Records.start(self, points)
         chunk = 1 if points else (chunk_frames or self.max_chunk)
         done = 0
         while done < n_frames:
             k = min(chunk, n_frames - done)
+            t = time.perf_counter()
             new = self.advance(k)
+            rec.physics_s += time.perf_counter() - t
             rec.append(self, new, points)
             done += k
             if on_frames is not None:
