@@ -150,6 +150,10 @@ class Control:
         B = batch.n_vehicles
         self.wheel_torque = ti.field(dtype, (B, 4))
         self.drive_mode = ti.field(ti.i32, B)
+        self.load(batch)
+
+    def load(self, batch: Batch) -> None:
+        """Set the controls to a :class:`Batch`'s values."""
         _put(self.wheel_torque, batch.wheel_torque)
         _put(self.drive_mode, batch.drive_mode)
 

@@ -257,6 +257,24 @@ class Simulator:
         """Current group state as NumPy arrays (see :class:`State`)."""
         return self.state.to_numpy()
 
+    def reload(self, per_vehicle: dict | None = None, scene: Scene | None = None) -> None:
+        """Load new per-vehicle values (same B, same compiled kernel) and reset the state.
+
+        ``scene`` may change any value except those fixed at compile time: the ground
+        expression, ``vehicle.rim_points`` and ``run.precision``. Used by sweeps to run
+        chunk after chunk without recompiling."""
+        scene = scene or self.scene
+        if (scene["ground.H"] != self.scene["ground.H"] or scene["vehicle.rim_points"] != self.n_rim
+                or scene["run.precision"] != self.scene["run.precision"]):
+            raise SceneError("reload: ground.H, vehicle.rim_points and run.precision cannot change")
+        self.scene = scene
+        self.batch = build_batch(scene, self.n_vehicles, per_vehicle)
+        self.model.load(self.batch)
+        self.control.load(self.batch)
+        self.dt = float(scene["run.dt"])
+        self.steps_per_frame = scene.steps_per_frame
+        self.reset()
+
     def reset(self) -> None:
         """Back to the initial state of the batch."""
         self.state.load(self.batch)
