@@ -82,16 +82,17 @@ class Batch:
         return np.concatenate([self.rim_offset.reshape(B, -1, 3), self.axle_offset], axis=1)
 
 
-def rotation_y(deg: np.ndarray) -> np.ndarray:
-    """(B, 3, 3) rotations by ``deg`` degrees about +y."""
+def rotation(axis: int, deg: np.ndarray) -> np.ndarray:
+    """(B, 3, 3) rotations by ``deg`` degrees about coordinate axis 0 (x), 1 (y) or 2 (z)."""
     a = np.radians(deg)
     c, s = np.cos(a), np.sin(a)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
     R = np.zeros(a.shape + (3, 3))
-    R[..., 0, 0] = c
-    R[..., 0, 2] = s
-    R[..., 1, 1] = 1.0
-    R[..., 2, 0] = -s
-    R[..., 2, 2] = c
+    R[..., axis, axis] = 1.0
+    R[..., i, i] = c
+    R[..., j, j] = c
+    R[..., i, j] = -s
+    R[..., j, i] = s
     return R
 
 
@@ -188,7 +189,7 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
     ], axis=1)
 
     # Initial pose and motion in the world frame.
-    R0 = rotation_y(V("initial.pitch"))                       # (B, 3, 3)
+    R0 = rotation(2, V("initial.yaw")) @ rotation(1, V("initial.pitch")) @ rotation(0, V("initial.roll"))
     pos = V("initial.position")
     x = np.empty((B, 5, 3))
     x[:, BODY] = pos

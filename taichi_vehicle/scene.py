@@ -85,8 +85,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "initial": {
         "position": Key("vec3", (0.0, 0.0, 1.0), per_vehicle=True, doc="body centre of mass"),
         "velocity": Key("vec3", (0.0, 0.0, 0.0), per_vehicle=True),
+        "yaw": Key("float", 0.0, lo=-360.0, hi=360.0, per_vehicle=True,
+                   doc="heading: rotation about +z, degrees (applied last)"),
         "pitch": Key("float", 0.0, lo=-180.0, hi=180.0, per_vehicle=True,
-                     doc="rotation of the whole vehicle about +y, degrees"),
+                     doc="rotation about +y, degrees (positive: nose down)"),
+        "roll": Key("float", 0.0, lo=-180.0, hi=180.0, per_vehicle=True,
+                    doc="rotation about +x, degrees (applied first)"),
         "wheel_spin": Key("spin", 0.0, per_vehicle=True,
                           doc="rad/s about each axle (number) or a world angular velocity [wx, wy, wz]"),
         "body_spin": Key("vec3", (0.0, 0.0, 0.0), per_vehicle=True,

@@ -1,0 +1,181 @@
+"""What both backends share: line topology, colours, cameras and the time stamp.
+
+Every backend draws the same things from the same data: for each drawn vehicle its
+points ``(n_points, 3)`` in the order of :mod:`taichi_vehicle.builder` (wheel w's rim
+points ``w*n_rim + r``, then the body's 8 axle ends ``4*n_rim + 2*w (+1)``), joined by
+
+- rims: consecutive rim points of each wheel, a closed loop (red in the paper's figure 1),
+- spokes: the springs, rim point to axle end (blue),
+- body: each wheel's axle and the rectangle joining the four inner axle ends (black).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+SKY = (0.86, 0.91, 0.97)
+RIM = (0.85, 0.05, 0.05)
+SPOKE = (0.10, 0.25, 0.90)
+BODY = (0.0, 0.0, 0.0)
+GROUND_LOW = (0.28, 0.52, 0.26)    # ground colour at its lowest drawn point ...
+GROUND_HIGH = (0.72, 0.74, 0.46)   # ... and at its highest; green stays the largest channel
+GRID = (0.20, 0.36, 0.18)          # 1 m grid lines drawn on the ground
+FOV = 45.0                          # vertical field of view, degrees
+VIEW_DIR = np.array([-0.35, -1.0, 0.45]) / np.linalg.norm([-0.35, -1.0, 0.45])  # target -> eye
+LIGHT_DIR = np.array([-0.3, -0.5, 0.8]) / np.linalg.norm([-0.3, -0.5, 0.8])     # towards the light
+
+
+@dataclass(frozen=True)
+class Topology:
+    """Index pairs (into one vehicle's points) of the three kinds of lines."""
+
+    n_rim: int
+    n_points: int
+    rims: np.ndarray     # (4*n_rim, 2)
+    spokes: np.ndarray   # (n_springs, 2)
+    body: np.ndarray     # (8, 2)
+
+    @classmethod
+    def build(cls, n_rim: int, springs: np.ndarray | None = None) -> "Topology":
+        n_rim = int(n_rim)
+        w, r = np.meshgrid(np.arange(4), np.arange(n_rim), indexing="ij")
+        rims = np.stack([w * n_rim + r, w * n_rim + (r + 1) % n_rim], axis=-1).reshape(-1, 2)
+        a = 4 * n_rim
+        if springs is None:
+            ws, rs, side = np.meshgrid(np.arange(4), np.arange(n_rim), np.arange(2), indexing="ij")
+            springs = np.stack([(ws * n_rim + rs).ravel(), (a + 2 * ws + side).ravel()], axis=1)
+        # wheels 0 FR (y-), 1 FL (y+), 2 RR (y-), 3 RL (y+); end 2w is at y - half_axle
+        axles = [(a + 2 * k, a + 2 * k + 1) for k in range(4)]
+        inner = [a + 1, a + 2, a + 6, a + 5]            # FR, FL, RL, RR inner axle ends
+        frame = [(inner[i], inner[(i + 1) % 4]) for i in range(4)]
+        body = np.array(axles + frame, dtype=np.int64)
+        return cls(n_rim, a + 8, rims.astype(np.int64), np.asarray(springs, dtype=np.int64), body)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"1280x720"`` -> (1280, 720)."""
+    try:
+        w, h = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise ValueError(f"size {text!r}: expected WIDTHxHEIGHT, e.g. 1280x720") from None
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise ValueError(f"size {text!r}: width and height must be 16..8192")
+    return w, h
+
+
+def vehicle_colors(n: int, values=None) -> np.ndarray:
+    """(n, 3) colours: the paper's red for one vehicle, else one per vehicle (tab10 for up to
+    10, a rainbow beyond) or, given ``values``, viridis from the smallest to the largest."""
+    from matplotlib import colormaps
+
+    if values is not None:
+        v = np.asarray(values, dtype=float)
+        lo, hi = np.nanmin(v), np.nanmax(v)
+        s = (v - lo) / (hi - lo) if hi > lo else np.full(n, 0.5)
+        return colormaps["viridis"](0.05 + 0.9 * s)[:, :3]
+    if n == 1:
+        return np.array([RIM])
+    if n <= 10:
+        return colormaps["tab10"](np.arange(n))[:, :3]
+    return colormaps["turbo"](np.linspace(0.05, 0.95, n))[:, :3]
+
+
+def line_colors(colors: np.ndarray) -> dict:
+    """Per-vehicle colours of rims, spokes and body: the paper's for one red vehicle,
+    for several the vehicle's colour on the rims and a lighter one on the spokes."""
+    colors = np.asarray(colors, dtype=float)
+    if len(colors) == 1 and np.allclose(colors[0], RIM):
+        spokes = np.array([SPOKE])
+    else:
+        spokes = 0.55 * colors + 0.45
+    return {"rims": colors, "spokes": spokes, "body": np.zeros_like(colors) + BODY}
+
+
+def valid_vehicles(points: np.ndarray) -> np.ndarray:
+    """(B,) vehicles whose every point is finite (diverged vehicles are not drawn)."""
+    return np.isfinite(points).all(axis=(1, 2))
+
+
+@dataclass
+class View:
+    """A camera: eye, target, up, vertical field of view (degrees) and the half size of
+    the region it frames around the target (the matplotlib backend's axes box)."""
+
+    eye: np.ndarray
+    target: np.ndarray
+    up: np.ndarray
+    fov: float
+    half: np.ndarray   # (3,) half extent along x, y, z
+
+    @property
+    def elev_azim(self) -> tuple[float, float]:
+        d = self.eye - self.target
+        d = d / np.linalg.norm(d)
+        return float(np.degrees(np.arcsin(np.clip(d[2], -1, 1)))), float(np.degrees(np.arctan2(d[1], d[0])))
+
+
+def _bbox(points: np.ndarray):
+    p = points.reshape(-1, 3)
+    p = p[np.isfinite(p).all(axis=1)]
+    if len(p) == 0:
+        return np.zeros(3) - 1.0, np.zeros(3) + 1.0
+    return p.min(axis=0), p.max(axis=0)
+
+
+def make_view(mode: str, points: np.ndarray, aspect: float, region=None) -> View:
+    """The camera for ``mode``: ``follow`` frames the drawn vehicles now (``points``
+    (B, n, 3)), ``fixed`` frames ``region`` (lo, hi) (the whole run; defaults to the points),
+    ``top`` looks straight down on the drawn vehicles now."""
+    if mode == "fixed" and region is not None:
+        lo, hi = (np.asarray(v, dtype=float) for v in region)
+    else:
+        lo, hi = _bbox(points)
+    target = 0.5 * (lo + hi)
+    half = np.maximum(0.5 * (hi - lo), 1.0)
+    t = np.tan(np.radians(FOV) / 2)
+    if mode == "top":
+        r = max(half[1], half[0] / aspect, 2.5) * 1.25
+        eye = target + np.array([0.0, 0.0, half[2] + r / t])
+        up = np.array([0.0, 1.0, 0.0])
+        half = np.array([r * aspect, r, max(half[2], r * 0.5)])
+    else:
+        r = max(float(np.linalg.norm(half)), 3.0)
+        eye = target + VIEW_DIR * (r / t) * 1.1
+        up = np.array([0.0, 0.0, 1.0])
+        half = np.full(3, r)
+    return View(eye=eye, target=target, up=up, fov=FOV, half=half)
+
+
+def stamp(img: np.ndarray, text: str, colorbar=None) -> np.ndarray:
+    """Write ``text`` (the time stamp) in the top-left corner of ``img`` (H, W, 3) uint8, and
+    optionally a colour bar ``(label, lo, hi)`` (viridis) in the top-right corner."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    H, W = img.shape[:2]
+    pil = Image.fromarray(img)
+    draw = ImageDraw.Draw(pil)
+    size = max(10, H // 28)
+    try:
+        font = ImageFont.load_default(size=size)
+    except (TypeError, OSError):       # Pillow without FreeType: the fixed bitmap font
+        font = ImageFont.load_default()
+    pad = max(3, H // 90)
+    box = draw.textbbox((pad, pad), text, font=font)
+    draw.rectangle((box[0] - pad // 2, box[1] - pad // 2, box[2] + pad // 2, box[3] + pad // 2),
+                   fill=(255, 255, 255))
+    draw.text((pad, pad), text, fill=(0, 0, 0), font=font)
+    if colorbar is not None:
+        from matplotlib import colormaps
+        label, lo, hi = colorbar
+        label = f"{label}: {lo:.3g} .. {hi:.3g}"
+        tb = draw.textbbox((0, 0), label, font=font)
+        bw, bh = max(tb[2] - tb[0], W // 8), max(6, H // 60)
+        x0 = W - bw - pad
+        draw.rectangle((x0 - pad // 2, pad // 2, W - pad // 2, 2 * pad + (tb[3] - tb[1]) + bh + pad // 2),
+                       fill=(255, 255, 255))
+        draw.text((x0, pad), label, fill=(0, 0, 0), font=font)
+        ramp = (colormaps["viridis"](np.linspace(0.05, 0.95, bw))[:, :3] * 255).astype(np.uint8)
+        pil.paste(Image.fromarray(np.repeat(ramp[None], bh, axis=0)), (x0, 2 * pad + (tb[3] - tb[1])))
+    return np.asarray(pil)

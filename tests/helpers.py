@@ -1,0 +1,27 @@
+"""NumPy diagnostics for tests: totals of momentum, angular momentum and energy."""
+
+import numpy as np
+
+
+def totals(sim):
+    """(P (B,3), Ltot (B,3)) total momentum and angular momentum about the origin."""
+    st = sim.body_state()
+    M = sim.batch.group_mass[..., None]
+    P = (M * st["v"]).sum(1)
+    L = (st["L"] + M * np.cross(st["x"], st["v"])).sum(1)
+    return P, L
+
+
+def energy(sim, gravity=True):
+    """(B,) kinetic + spring (+ gravity) energy; ground penetration energy for H = z only."""
+    st = sim.body_state()
+    b = sim.batch
+    M = b.group_mass
+    kin = 0.5 * (M * (st["v"] ** 2).sum(-1)).sum(1) + 0.5 * (st["omega"] * st["L"]).sum(-1).sum(1)
+    X = sim.points()
+    sp = b.springs()
+    d = np.linalg.norm(X[:, sp[:, 0]] - X[:, sp[:, 1]], axis=-1)
+    rest = b.spring_rest.reshape(b.n_vehicles, -1)
+    e_spring = 0.5 * b.spring_stiffness * ((d - rest) ** 2).sum(1)
+    pot = (M * st["x"][..., 2]).sum(1) * b.gravity if gravity else 0.0
+    return kin + e_spring + pot

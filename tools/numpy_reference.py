@@ -1,0 +1,536 @@
+"""A vectorised NumPy implementation of the step of ``docs/PHYSICS.md``.
+
+It is the reference the kernels are checked against (``tests/test_reference.py``)
+and the baseline they are timed against (``tools/bench.py``). Everything is a
+whole-array operation over the batch: the only Python loop is over steps.
+
+Layout: vectors are stored component first, ``(3, B, ...)``, matrices
+``(3, 3, B, ...)``, so that every component is one contiguous array and a cross
+product or matrix-vector product is a handful of elementwise operations. The
+accessors hand out the usual batch-first arrays ``(B, 5, 3)`` / ``(B, 5, 3, 3)``.
+
+The order of operations is the kernel's (PHYSICS.md, "One step"):
+
+1. rotate every group with the previous Omega (exact Rodrigues on R's columns,
+   skipped where Omega = 0);
+2. point positions / velocities from the groups' X, U, Omega and the rotated R;
+3. spring and dashpot forces, rim point <-> both axle ends of its wheel;
+4. ground force on every point (rim and body) where H < 0;
+5. gravity on each group;
+6. drive torques (mode 0 about R_body a0_w with the reaction on the body,
+   mode 1 about world +y without reaction);
+7. semi-implicit Euler: U += F/M dt, X += U dt, L += tau dt, Omega = R I0^-1 R^T L;
+8. divergence check (non-finite or |U| >= run.max_speed: status 1, frozen).
+
+R is re-orthonormalised (Gram-Schmidt, Omega not recomputed) at the end of each
+call of :meth:`NumpyReference.step` -- as the kernel does at the end of each
+launch -- or every ``orthonormalize_every`` steps if that is given.
+
+Usage::
+
+    import taichi_vehicle as tv
+    from numpy_reference import NumpyReference        # with tools/ on sys.path
+    scene = tv.load_scene("cosine_wave")
+    batch = tv.build_batch(scene, 16, {"ground.params.A": np.linspace(0.3, 0.6, 16)})
+    ref = NumpyReference(scene, batch, dtype=np.float64)
+    ref.step(1000)
+    ref.x, ref.v, ref.L, ref.R, ref.omega, ref.body_speed()
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing as mp
+import time
+
+import numpy as np
+
+__all__ = ["NumpyReference", "ChunkedReference", "run_chunked", "slice_batch", "tile_batch",
+           "ground_functions"]
+
+
+# ----------------------------------------------------------------------------- helpers
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    shape = np.broadcast_shapes(a.shape, b.shape)
+    out = np.empty(shape, dtype=np.result_type(a, b))
+    np.subtract(a[1] * b[2], a[2] * b[1], out=out[0])
+    np.subtract(a[2] * b[0], a[0] * b[2], out=out[1])
+    np.subtract(a[0] * b[1], a[1] * b[0], out=out[2])
+    return out
+
+
+def _matvec(M, v):
+    """(M v)_i = sum_j M_ij v_j, summed left to right as Taichi's ``@`` does."""
+    shape = np.broadcast_shapes(M.shape[1:], v.shape)
+    out = np.empty(shape, dtype=np.result_type(M, v))
+    for i in range(3):
+        np.add(M[i, 0] * v[0] + M[i, 1] * v[1], M[i, 2] * v[2], out=out[i])
+    return out
+
+
+def _matTvec(M, v):
+    """(M^T v)_i = sum_j M_ji v_j."""
+    shape = np.broadcast_shapes(M.shape[1:], v.shape)
+    out = np.empty(shape, dtype=np.result_type(M, v))
+    for i in range(3):
+        np.add(M[0, i] * v[0] + M[1, i] * v[1], M[2, i] * v[2], out=out[i])
+    return out
+
+
+def ground_functions(expr, dtype=np.float64):
+    """``(H(x, y, z, p), H_grad(x, y, z, p) -> (H, Hx, Hy, Hz))`` as NumPy functions
+    that keep the dtype of their arguments (``numpy_function`` casts to float64).
+
+    ``p`` is ``(..., P)``, broadcast against the points (``p[:, None, :]`` for
+    points shaped ``(B, n)``)."""
+    try:
+        from taichi_vehicle.ground.expr import _body
+    except ImportError:             # fall back to the public, float64-only function
+        from taichi_vehicle.ground.expr import numpy_function
+        f = numpy_function(expr)
+
+        def hg(x, y, z, p):
+            return tuple(np.asarray(v, dtype=dtype) for v in f(x, y, z, p))
+        return (lambda x, y, z, p: hg(x, y, z, p)[0]), hg
+
+    fns = {}
+    for name, with_grad in (("H", False), ("H_grad", True)):
+        src = "\n".join([f"def {name}(x, y, z, p):", *_body(expr, "np", with_grad, "    ")])
+        ns = {"np": np}
+        exec(compile(src, f"<ground {expr.key} {name}>", "exec"), ns)  # printed from a SymPy tree
+        fns[name] = ns[name]
+
+    def H(x, y, z, p):
+        return np.broadcast_to(np.asarray(fns["H"](x, y, z, p), dtype=dtype), x.shape)
+
+    def H_grad(x, y, z, p):
+        return tuple(np.broadcast_to(np.asarray(v, dtype=dtype), x.shape) for v in fns["H_grad"](x, y, z, p))
+
+    return H, H_grad
+
+
+def slice_batch(batch, index):
+    """The sub-batch of vehicles ``index`` (a slice or an index array)."""
+    B = batch.n_vehicles
+    idx = np.arange(B)[index]
+    kw = {}
+    for f in dataclasses.fields(batch):
+        v = getattr(batch, f.name)
+        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == B:
+            kw[f.name] = v[idx].copy()
+        elif f.name == "values":
+            kw[f.name] = {k: (a[idx].copy() if isinstance(a, np.ndarray) and a.shape[:1] == (B,) else a)
+                          for k, a in v.items()}
+    kw["n_vehicles"] = len(idx)
+    return dataclasses.replace(batch, **kw)
+
+
+def tile_batch(batch, n):
+    """A batch of ``n`` vehicles cycling through ``batch``'s vehicles (0, 1, .., B-1, 0, 1, ..)."""
+    return slice_batch(batch, np.arange(n) % batch.n_vehicles)
+
+
+# ----------------------------------------------------------------------------- the reference
+class NumpyReference:
+    """B vehicles stepped with whole-array NumPy operations.
+
+    ``dtype`` float64 or float32: every array and constant is held in it (the
+    kernels' ``default_fp``). ``orthonormalize_every``: None re-orthonormalises R
+    at the end of every :meth:`step` call (a kernel launch); an int k every k steps
+    (and not at the end of a call). ``track_contacts`` counts rim and body points
+    in contact each step (``contact_stats``). ``stick_speed``: if given, record in
+    ``first_stick_step`` (B,) the first step at which a point of the vehicle is in
+    contact with a tangential speed |U_t| below it (-1: none yet) -- where pure
+    Coulomb friction starts to amplify round-off."""
+
+    def __init__(self, scene, batch, dtype=np.float64, orthonormalize_every: int | None = None,
+                 track_contacts: bool = True, stick_speed: float | None = None):
+        self.scene = scene
+        self.dtype = dt_ = np.dtype(dtype)
+        if dt_ not in (np.dtype(np.float64), np.dtype(np.float32)):
+            raise ValueError(f"dtype {dt_}: float64 or float32")
+        self.batch = batch
+        self.B = B = batch.n_vehicles
+        self.n_rim = n = batch.n_rim
+        self.dt = dt_.type(scene["run.dt"])
+        self.orthonormalize_every = orthonormalize_every
+        self.track_contacts = track_contacts
+        self.stick_speed = stick_speed
+        cast = lambda a: np.ascontiguousarray(a, dtype=dt_)  # noqa: E731
+        comp = lambda a: cast(np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0))  # noqa: E731
+        # model (as Model.load casts it: inverses in float64, then cast)
+        self.r0 = comp(batch.rim_offset)                         # (3, B, 4, n)
+        self.a_off = comp(batch.axle_offset)                     # (3, B, 8)
+        self.axis0 = comp(batch.axle_axis)                       # (3, B, 4)
+        self.L0 = cast(batch.spring_rest)                        # (B, 4, n, 2)
+        self.S = cast(batch.spring_stiffness)[:, None, None, None]
+        self.D = cast(batch.spring_damping)[:, None, None, None]
+        self.inv_mass = cast(1.0 / batch.group_mass)             # (B, 5)
+        self.inv_I = cast(np.moveaxis(np.linalg.inv(batch.group_inertia), (-2, -1), (0, 1)))  # (3, 3, B, 5)
+        self.params = cast(batch.ground_params)                  # (B, P)
+        self.Sg = cast(batch.ground_stiffness)
+        self.mu = cast(batch.ground_friction)
+        self.cg = cast(batch.ground_damping)
+        self.reg = cast(batch.ground_friction_reg)
+        self.vmax2 = cast(batch.max_speed) * cast(batch.max_speed)
+        self.grav_force = np.zeros((3, B, 5), dtype=dt_)        # [0, 0, -g] / inv_mass
+        self.grav_force[2] = -cast(batch.gravity)[:, None] / self.inv_mass
+        self.torque = cast(batch.wheel_torque)                   # (B, 4)
+        self.mode0 = (np.asarray(batch.drive_mode) == 0)[:, None]  # (B, 1)
+        self.all_axle = bool(self.mode0.all())
+        self._H, self._H_grad = ground_functions(scene.ground_expr, dt_)
+        self.n_points = 4 * n + 8
+        self.set_state(batch.x, batch.v, batch.L, batch.R)
+
+    # ------------------------------------------------------------------ state
+    def set_state(self, x, v, L, R):
+        """Load group state (B, 5, 3) x, v, L and (B, 5, 3, 3) R; Omega, status and
+        counters as ``State.load`` sets them (Omega from R I0^-1 R^T L in float64)."""
+        b = self.batch
+        inv_I = np.linalg.inv(b.group_inertia)
+        omega = np.einsum("bgij,bgjk,bglk,bgl->bgi", R, inv_I, R, L)
+        self._x = np.ascontiguousarray(np.moveaxis(x, -1, 0), dtype=self.dtype)
+        self._v = np.ascontiguousarray(np.moveaxis(v, -1, 0), dtype=self.dtype)
+        self._L = np.ascontiguousarray(np.moveaxis(L, -1, 0), dtype=self.dtype)
+        self._omega = np.ascontiguousarray(np.moveaxis(omega, -1, 0), dtype=self.dtype)
+        self._R = np.ascontiguousarray(np.moveaxis(R, (-2, -1), (0, 1)), dtype=self.dtype)
+        self.status = np.zeros(self.B, dtype=np.int32)
+        self.diverged_step = np.full(self.B, -1, dtype=np.int32)
+        self.step_count = 0
+        self.contact_steps = 0
+        self.rim_contacts = 0           # sum over steps of rim points with H < 0
+        self.body_contacts = 0
+        self.vehicle_contacts = 0       # sum over steps of vehicles with >= 1 rim point in contact
+        self.first_stick_step = np.full(self.B, -1, dtype=np.int64)
+
+    def reset(self):
+        self.set_state(self.batch.x, self.batch.v, self.batch.L, self.batch.R)
+
+    @property
+    def x(self):
+        return np.moveaxis(self._x, 0, -1)
+
+    @property
+    def v(self):
+        return np.moveaxis(self._v, 0, -1)
+
+    @property
+    def L(self):
+        return np.moveaxis(self._L, 0, -1)
+
+    @property
+    def omega(self):
+        return np.moveaxis(self._omega, 0, -1)
+
+    @property
+    def R(self):
+        return np.moveaxis(self._R, (0, 1), (-2, -1))
+
+    def body_speed(self):
+        """(B,) speed of each body's centre of mass."""
+        v = self._v[:, :, 4]
+        return np.sqrt(_dot(v, v))
+
+    def body_state(self) -> dict:
+        """The same keys as ``Simulator.body_state()``, batch axis first."""
+        return {"x": self.x.copy(), "v": self.v.copy(), "L": self.L.copy(), "R": self.R.copy(),
+                "omega": self.omega.copy(), "status": self.status.copy(),
+                "diverged_step": self.diverged_step.copy()}
+
+    def contact_stats(self) -> dict:
+        """Mean fractions over the steps taken since the last ``set_state``/``reset``."""
+        n = max(self.contact_steps, 1)
+        return {"rim_fraction": self.rim_contacts / (n * self.B * 4 * self.n_rim),
+                "body_fraction": self.body_contacts / (n * self.B * 8),
+                "vehicles_in_contact": self.vehicle_contacts / (n * self.B),
+                "steps": self.contact_steps}
+
+    def points(self):
+        """(B, n_points, 3) world position of every point (rim points, then the 8 axle points)."""
+        B, n = self.B, self.n_rim
+        rr = _matvec(self._R[:, :, :, :4, None], self.r0)
+        a = _matvec(self._R[:, :, :, 4, None], self.a_off)
+        p = np.concatenate([(self._x[:, :, :4, None] + rr).reshape(3, B, 4 * n),
+                            self._x[:, :, 4, None] + a], axis=2)
+        return np.moveaxis(p, 0, -1)
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, n_steps: int = 1) -> None:
+        """Advance every vehicle by ``n_steps`` steps (one "launch")."""
+        k = self.orthonormalize_every
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            for _ in range(int(n_steps)):
+                self._step()
+                if k is not None and self.step_count % k == 0:
+                    self._orthonormalize()
+            if k is None and n_steps > 0:
+                self._orthonormalize()
+
+    def _orthonormalize(self):
+        R = self._R
+        c0 = R[:, 0]
+        c0 = (1.0 / np.sqrt(_dot(c0, c0))) * c0
+        c1 = R[:, 1]
+        c1 = c1 - c0 * _dot(c0, c1)
+        c1 = (1.0 / np.sqrt(_dot(c1, c1))) * c1
+        c2 = _cross(c0, c1)
+        self._R = np.ascontiguousarray(np.stack([c0, c1, c2], axis=1), dtype=self.dtype)
+
+    def _rotate(self, R, omega):
+        """Rodrigues(omega dt) applied to the columns of R; (3, 3, B, G) arrays."""
+        w = omega * self.dt
+        th = np.sqrt(_dot(w, w))
+        k = w / th
+        c = np.cos(th)
+        s = np.sin(th)
+        omc = 1.0 - c
+        out = np.empty_like(R)
+        for j in range(3):
+            col = R[:, j]
+            out[:, j] = col * c + _cross(k, col) * s + k * (_dot(k, col) * omc)
+        still = ~(th > 0.0)    # the kernel rotates only where theta > 0 (not for NaN)
+        if still.any():
+            out = np.where(still, R, out)
+        return out
+
+    def _step(self):
+        B, n, dt = self.B, self.n_rim, self.dt
+        x, v, L, omega = self._x, self._v, self._L, self._omega
+        # 1. rotate every group with the previous Omega
+        R = self._rotate(self._R, omega)
+        Rb = R[:, :, :, 4, None]                                 # (3, 3, B, 1)
+        Rw = R[:, :, :, :4, None]                                # (3, 3, B, 4, 1)
+        # 2. point state from the groups' X, U, Omega (previous) and R (rotated)
+        a = _matvec(Rb, self.a_off)                              # (3, B, 8) body-frame offsets turned
+        pb = x[:, :, 4, None] + a
+        ub = v[:, :, 4, None] + _cross(omega[:, :, 4, None], a)
+        rr = _matvec(Rw, self.r0)                                # (3, B, 4, n)
+        p = x[:, :, :4, None] + rr
+        u = v[:, :, :4, None] + _cross(omega[:, :, :4, None], rr)
+        # 3. springs: rim point (w, r) to axle ends (w, 0/1); axis -1 = side
+        pa = pb.reshape(3, B, 4, 1, 2)
+        ua = ub.reshape(3, B, 4, 1, 2)
+        d = pa - p[..., None]                                    # (3, B, 4, n, 2)
+        length = np.sqrt(_dot(d, d))
+        nv = d / length
+        T = self.S * (length - self.L0) + self.D * _dot(nv, ua - u[..., None])
+        f = T * nv                                               # force on the rim point
+        # 4. ground on every point, rim and body
+        P = np.concatenate([p.reshape(3, B, 4 * n), pb], axis=2)  # (3, B, 4n + 8)
+        U = np.concatenate([u.reshape(3, B, 4 * n), ub], axis=2)
+        H = self._H(P[0], P[1], P[2], self.params[:, None, :])
+        contact = H < 0.0
+        Fg = np.zeros_like(P)
+        bi, ki = np.nonzero(contact)
+        if bi.size:
+            Pc, Uc = P[:, bi, ki], U[:, bi, ki]
+            Hc, gx, gy, gz = self._H_grad(Pc[0], Pc[1], Pc[2], self.params[bi])
+            g = np.stack([gx, gy, gz])
+            inv_g = 1.0 / np.sqrt(_dot(g, g))
+            nrm = g * inv_g
+            depth = -Hc * inv_g
+            un = _dot(Uc, nrm)
+            Sg = self.Sg[bi]
+            fn = np.maximum(Sg * depth - self.cg[bi] * un, 0.0)
+            ut = Uc - un * nrm
+            reg2 = self.reg[bi] * self.reg[bi]
+            q = _dot(ut, ut) + reg2
+            fc = fn * nrm
+            fric = np.where(q > 0.0, self.mu[bi] * Sg * depth / np.sqrt(q), 0.0)
+            fc = fc - fric * ut
+            Fg[:, bi, ki] = fc
+            if self.stick_speed is not None:
+                slow = np.sqrt(_dot(ut, ut)) < self.stick_speed
+                new = np.unique(bi[slow])
+                new = new[self.first_stick_step[new] < 0]
+                self.first_stick_step[new] = self.step_count + 1
+        if self.track_contacts:
+            rim_c = contact[:, :4 * n]
+            self.rim_contacts += int(np.count_nonzero(rim_c))
+            self.body_contacts += int(np.count_nonzero(contact[:, 4 * n:]))
+            self.vehicle_contacts += int(np.count_nonzero(rim_c.any(axis=1)))
+            self.contact_steps += 1
+        fp = (f[..., 0] + f[..., 1]) + Fg[:, :, :4 * n].reshape(3, B, 4, n)
+        fa = Fg[:, :, 4 * n:]                                    # (3, B, 8) ground on the axle points
+        # 5.-6. forces and torques on each group: gravity, points, drive
+        F = self.grav_force.copy()                               # (3, B, 5)
+        F[:, :, :4] += fp.sum(axis=-1)
+        Tq = np.zeros_like(F)
+        Tq[:, :, :4] = _cross(rr, fp).sum(axis=-1)
+        Fa = -f.sum(axis=-2)                                     # (3, B, 4, 2) spokes on the axle ends
+        axle_world = _matvec(Rb, self.axis0)                     # (3, B, 4)
+        if self.all_axle:
+            tw = self.torque * axle_world
+            tb = -tw
+        else:
+            ey = np.zeros_like(axle_world)
+            ey[1] = 1.0
+            tw = self.torque * np.where(self.mode0, axle_world, ey)
+            tb = np.where(self.mode0, -tw, 0.0)
+        Tq[:, :, :4] += tw
+        a2 = a.reshape(3, B, 4, 2)
+        F[:, :, 4] += fa.sum(axis=-1) + Fa.sum(axis=(-1, -2))
+        Tq[:, :, 4] += (_cross(a, fa).sum(axis=-1) + _cross(a2, Fa).sum(axis=(-1, -2))
+                        + tb.sum(axis=-1))
+        # 7. semi-implicit Euler, Omega with the rotated R
+        v_new = v + F * (self.inv_mass * dt)
+        x_new = x + v_new * dt
+        L_new = L + Tq * dt
+        omega_new = _matvec(R, _matvec(self.inv_I, _matTvec(R, L_new)))
+        self.step_count += 1
+        # 8. divergence: frozen vehicles keep their state
+        frozen = self.status != 0
+        if frozen.any():
+            keep = frozen[:, None]
+            x_new = np.where(keep, x, x_new)
+            v_new = np.where(keep, v, v_new)
+            L_new = np.where(keep, L, L_new)
+            omega_new = np.where(keep, omega, omega_new)
+            R = np.where(keep, self._R, R)
+        ok = (_dot(v_new, v_new) < self.vmax2[:, None]).all(axis=1)   # False for NaN
+        bad = ~ok & ~frozen
+        if bad.any():
+            self.status[bad] = 1
+            self.diverged_step[bad] = self.step_count
+        self._x, self._v, self._L, self._omega, self._R = x_new, v_new, L_new, omega_new, R
+
+    # ------------------------------------------------------------------ bookkeeping
+    def state_nbytes(self) -> int:
+        """Bytes of the persistent arrays (model, state, control); temporaries excluded."""
+        arrs = [self.r0, self.a_off, self.axis0, self.L0, self.S, self.D, self.inv_mass, self.inv_I,
+                self.params, self.Sg, self.mu, self.cg, self.reg, self.vmax2, self.grav_force,
+                self.torque, self.mode0, self._x, self._v, self._L, self._omega, self._R,
+                self.status, self.diverged_step]
+        return int(sum(a.nbytes for a in arrs))
+
+
+# ----------------------------------------------------------------------------- multiprocessing
+def _worker(conn, scene, batch, dtype, kwargs):
+    import resource
+    try:
+        ref = NumpyReference(scene, batch, dtype=dtype, **kwargs)
+        conn.send(("ready", None))
+        while True:
+            cmd, arg = conn.recv()
+            if cmd == "step":
+                t = time.perf_counter()
+                ref.step(arg)
+                conn.send(("ok", time.perf_counter() - t))
+            elif cmd == "state":
+                conn.send(("ok", ref.body_state()))
+            elif cmd == "set_state":
+                ref.set_state(*arg)
+                conn.send(("ok", None))
+            elif cmd == "contacts":
+                conn.send(("ok", (ref.rim_contacts, ref.body_contacts, ref.vehicle_contacts,
+                                  ref.contact_steps)))
+            elif cmd == "rss":
+                conn.send(("ok", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024))
+            elif cmd == "nbytes":
+                conn.send(("ok", ref.state_nbytes()))
+            elif cmd == "close":
+                conn.send(("ok", None))
+                break
+    except Exception as exc:  # report, do not hang the parent
+        import traceback
+        conn.send(("error", f"{exc!r}\n{traceback.format_exc()}"))
+    finally:
+        conn.close()
+
+
+class ChunkedReference:
+    """The batch split into ``processes`` contiguous chunks, each stepped by a
+    :class:`NumpyReference` in its own process. ``step(n)`` returns the wall time
+    from sending the command to the last chunk's reply."""
+
+    def __init__(self, scene, batch, dtype=np.float64, processes: int = 2,
+                 start_method: str | None = None, **kwargs):
+        start_method = start_method or ("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        ctx = mp.get_context(start_method)
+        self.B = batch.n_vehicles
+        self.chunks = [c for c in np.array_split(np.arange(self.B), max(1, processes)) if len(c)]
+        self.conns, self.procs = [], []
+        for c in self.chunks:
+            parent, child = ctx.Pipe()
+            p = ctx.Process(target=_worker, args=(child, scene, slice_batch(batch, c), dtype, kwargs),
+                            daemon=True)
+            p.start()
+            child.close()
+            self.conns.append(parent)
+            self.procs.append(p)
+        for c in self.conns:
+            self._reply(c)
+
+    @staticmethod
+    def _reply(conn):
+        tag, value = conn.recv()
+        if tag == "error":
+            raise RuntimeError(f"numpy_reference worker failed: {value}")
+        return value
+
+    def _all(self, cmd, args=None):
+        for c, a in zip(self.conns, args or [None] * len(self.conns)):
+            c.send((cmd, a))
+        return [self._reply(c) for c in self.conns]
+
+    def step(self, n_steps: int) -> float:
+        t = time.perf_counter()
+        self._all("step", [int(n_steps)] * len(self.conns))
+        return time.perf_counter() - t
+
+    def body_state(self) -> dict:
+        parts = self._all("state")
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+    def set_state(self, x, v, L, R):
+        self._all("set_state", [(x[c], v[c], L[c], R[c]) for c in self.chunks])
+
+    def contact_counts(self):
+        return [sum(t) for t in zip(*self._all("contacts"))]
+
+    def peak_rss_bytes(self) -> list[int]:
+        return self._all("rss")
+
+    def state_nbytes(self) -> int:
+        return int(sum(self._all("nbytes")))
+
+    def close(self):
+        if not self.procs:
+            return
+        try:
+            self._all("close")
+        except (EOFError, BrokenPipeError, OSError):
+            pass
+        for p in self.procs:
+            p.join(timeout=10)
+            if p.is_alive():
+                p.terminate()
+                p.join()
+        self.procs, self.conns = [], []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def run_chunked(scene, batch, n_steps: int, processes: int = 2, dtype=np.float64,
+                start_method: str | None = None, **kwargs) -> dict:
+    """Step ``batch`` ``n_steps`` steps split over ``processes`` processes; return the
+    final ``body_state()`` plus ``wall_s`` (the stepping's wall time, start-up excluded)."""
+    with ChunkedReference(scene, batch, dtype, processes, start_method, **kwargs) as ref:
+        wall = ref.step(n_steps)
+        out = ref.body_state()
+    out["wall_s"] = wall
+    return out
