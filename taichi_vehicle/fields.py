@@ -1,10 +1,11 @@
 """Model, State and Control: the Taichi fields of a batch of B vehicles.
 
 Static per-vehicle parameters (Model), dynamic state (State) and control inputs
-(Control) are separate objects. Each field's shape is batch axis first. The
-fields' inner layout is private to this module and the kernels: read and write
-them through ``to_numpy``/``from_numpy``-style methods, which always hand out
-``(n_vehicles, ...)`` arrays.
+(Control) are separate objects. Inside, vehicles sit in SIMD lanes: a field of
+"trailing" shape T is stored as ``(n_packs, *T)`` L-vectors, vehicle b being lane
+``b % L`` of pack ``b // L`` (a short last pack is padded with copies of the last
+vehicle). That layout is private: ``get``/``put`` and the methods below always
+hand out and take ``(n_vehicles, *T)`` NumPy arrays.
 """
 
 from __future__ import annotations
@@ -14,127 +15,156 @@ import taichi as ti
 
 from .builder import Batch
 
-
-def _put(f, arr) -> None:
-    """Copy a NumPy array into field ``f``, cast to the field's dtype."""
-    dt = {ti.f32: np.float32, ti.f64: np.float64, ti.i32: np.int32}[f.dtype]
-    f.from_numpy(np.ascontiguousarray(arr, dtype=dt))
+_NP = {ti.f32: np.float32, ti.f64: np.float64, ti.i32: np.int32}
 
 
-def _vec(n, dtype, shape):
-    return ti.Vector.field(n, dtype, shape=shape)
+@ti.data_oriented
+class Lanes:
+    """Packing of B vehicles into ``n_packs`` packs of L lanes."""
+
+    def __init__(self, n_vehicles: int, lanes: int):
+        self.n_vehicles, self.L = int(n_vehicles), int(lanes)
+        self.n_packs = -(-self.n_vehicles // self.L)
+
+    def field(self, dtype, trail=()):
+        """A lane field holding ``(n_vehicles, *trail)`` values."""
+        f = ti.Vector.field(self.L, dtype, shape=(self.n_packs, *trail))
+        f.trail = tuple(trail)
+        return f
+
+    def put(self, f, arr) -> None:
+        """Copy ``(n_vehicles, *trail)`` values (or a broadcastable array) into lane field f."""
+        B, L = self.n_vehicles, self.L
+        a = np.broadcast_to(np.asarray(arr), (B, *f.trail))
+        pad = self.n_packs * L - B
+        if pad:
+            a = np.concatenate([a, np.repeat(a[-1:], pad, axis=0)])
+        a = a.reshape(self.n_packs, L, *f.trail)
+        f.from_numpy(np.ascontiguousarray(np.moveaxis(a, 1, -1), dtype=_NP[f.dtype]))
+
+    def get(self, f, lead: int = 0) -> np.ndarray:
+        """Values of lane field f as ``(*lead_dims, n_vehicles, *trail)``; ``lead`` counts the
+        field's leading non-vehicle axes (e.g. the frame axis of a record buffer)."""
+        a = f.to_numpy()                                   # (*lead, n_packs, *trail, L)
+        a = np.moveaxis(a, -1, lead + 1)                   # (*lead, n_packs, L, *trail)
+        shape = a.shape[:lead] + (self.n_packs * self.L,) + a.shape[lead + 2:]
+        return a.reshape(shape)[(slice(None),) * lead + (slice(0, self.n_vehicles),)]
 
 
 @ti.data_oriented
 class Model:
-    """Static per-vehicle parameters.
+    """Static per-vehicle parameters (shapes as handed out, batch axis first).
 
     Fields:
-      rim_offset: (B, 4, n_rim) vec3 body-frame offsets of rim points from their wheel's COM
+      rim_offset: (B, 4, n_rim, 3) body-frame offsets of rim points from their wheel's COM
       rim_mass: (B, 4) mass of one rim point of each wheel
-      axle_offset: (B, 8) vec3 body-frame offsets of the axle points from the body's COM
+      axle_offset: (B, 8, 3) body-frame offsets of the axle points from the body's COM
       axle_mass: (B, 8) mass of each axle point
-      axle_axis: (B, 4) vec3 body-frame unit axle direction of each wheel
+      axle_axis: (B, 4, 3) body-frame unit axle direction of each wheel
       spring_rest: (B, 4, n_rim, 2) rest length, rim point to axle end 0 / 1
       spring_stiffness, spring_damping: (B,) S and D of every spoke
       inv_mass: (B, 5) 1 / mass of each group (0..3 wheels, 4 body)
-      inv_inertia: (B, 5) mat3 body-frame inverse inertia tensor of each group
-      ground_params: (B,) vecP parameters of the ground expression
+      inv_inertia: (B, 5, 9) body-frame inverse inertia tensor of each group, row-major
+      ground_params: (B, P) parameters of the ground expression
       ground_stiffness, ground_friction, ground_damping, ground_friction_reg: (B,)
       gravity: (B,) m/s^2 along -z
       max_speed: (B,) speed above which a vehicle is marked diverged
     """
 
-    def __init__(self, batch: Batch, dtype):
-        B, n = batch.n_vehicles, batch.n_rim
-        self.n_vehicles, self.n_rim, self.dtype = B, n, dtype
-        self.rim_offset = _vec(3, dtype, (B, 4, n))
-        self.rim_mass = ti.field(dtype, (B, 4))
-        self.axle_offset = _vec(3, dtype, (B, 8))
-        self.axle_mass = ti.field(dtype, (B, 8))
-        self.axle_axis = _vec(3, dtype, (B, 4))
-        self.spring_rest = ti.field(dtype, (B, 4, n, 2))
-        self.spring_stiffness = ti.field(dtype, B)
-        self.spring_damping = ti.field(dtype, B)
-        self.inv_mass = ti.field(dtype, (B, 5))
-        self.inv_inertia = ti.Matrix.field(3, 3, dtype, (B, 5))
-        self.ground_params = _vec(batch.ground_params.shape[1], dtype, B)
-        self.ground_stiffness = ti.field(dtype, B)
-        self.ground_friction = ti.field(dtype, B)
-        self.ground_damping = ti.field(dtype, B)
-        self.ground_friction_reg = ti.field(dtype, B)
-        self.gravity = ti.field(dtype, B)
-        self.max_speed = ti.field(dtype, B)
+    SCALARS = ("spring_stiffness", "spring_damping", "ground_stiffness", "ground_friction",
+               "ground_damping", "ground_friction_reg", "gravity", "max_speed")
+
+    def __init__(self, batch: Batch, dtype, lanes: Lanes):
+        n = batch.n_rim
+        self.lanes, self.n_rim, self.dtype = lanes, n, dtype
+        F = lanes.field
+        self.rim_offset = F(dtype, (4, n, 3))
+        self.rim_mass = F(dtype, (4,))
+        self.axle_offset = F(dtype, (8, 3))
+        self.axle_mass = F(dtype, (8,))
+        self.axle_axis = F(dtype, (4, 3))
+        self.spring_rest = F(dtype, (4, n, 2))
+        self.inv_mass = F(dtype, (5,))
+        self.inv_inertia = F(dtype, (5, 9))
+        self.n_params = batch.ground_params.shape[1]
+        self.ground_params = F(dtype, (self.n_params,))
+        for k in self.SCALARS:
+            setattr(self, k, F(dtype))
         self.load(batch)
 
-    def load(self, b: Batch):
+    def load(self, b: Batch) -> None:
         """Copy a :class:`Batch`'s parameters into the fields."""
-        _put(self.rim_offset, b.rim_offset)
-        _put(self.rim_mass, b.rim_mass)
-        _put(self.axle_offset, b.axle_offset)
-        _put(self.axle_mass, b.axle_mass)
-        _put(self.axle_axis, b.axle_axis)
-        _put(self.spring_rest, b.spring_rest)
-        _put(self.spring_stiffness, b.spring_stiffness)
-        _put(self.spring_damping, b.spring_damping)
-        _put(self.inv_mass, 1.0 / b.group_mass)
-        _put(self.inv_inertia, np.linalg.inv(b.group_inertia))
-        _put(self.ground_params, b.ground_params)
-        for k in ("ground_stiffness", "ground_friction", "ground_damping", "ground_friction_reg",
-                  "gravity", "max_speed"):
-            _put(getattr(self, k), getattr(b, k))
+        put = self.lanes.put
+        put(self.rim_offset, b.rim_offset)
+        put(self.rim_mass, b.rim_mass)
+        put(self.axle_offset, b.axle_offset)
+        put(self.axle_mass, b.axle_mass)
+        put(self.axle_axis, b.axle_axis)
+        put(self.spring_rest, b.spring_rest)
+        put(self.inv_mass, 1.0 / b.group_mass)
+        put(self.inv_inertia, np.linalg.inv(b.group_inertia).reshape(b.n_vehicles, 5, 9))
+        put(self.ground_params, b.ground_params)
+        for k in self.SCALARS:
+            put(getattr(self, k), getattr(b, k))
 
     def set(self, name: str, values) -> None:
-        """Set one per-vehicle parameter field, e.g. ``set("ground_friction", mu)``, from
-        an array of B values (or one value, broadcast)."""
-        f = getattr(self, name)
-        shape = f.shape + ((f.n,) if isinstance(f, ti.MatrixField) else ())
-        _put(f, np.broadcast_to(np.asarray(values, dtype=float), shape))
+        """Set one per-vehicle parameter, e.g. ``set("ground_friction", mu)``, from B values
+        (or one value, broadcast)."""
+        self.lanes.put(getattr(self, name), values)
+
+    def get(self, name: str) -> np.ndarray:
+        return self.lanes.get(getattr(self, name))
 
 
 @ti.data_oriented
 class State:
     """Dynamic state of each rigid group (0..3 wheels, 4 body) and per-vehicle status.
 
-    Fields:
-      x: (B, 5) vec3 centre of mass, world
-      v: (B, 5) vec3 velocity of the centre of mass
-      L: (B, 5) vec3 angular momentum about the centre of mass
-      R: (B, 5) mat3 orientation, body frame -> world
-      omega: (B, 5) vec3 angular velocity (R I0^-1 R^T L)
+    Fields (shapes as handed out by :meth:`to_numpy`):
+      x: (B, 5, 3) centre of mass, world
+      v: (B, 5, 3) velocity of the centre of mass
+      L: (B, 5, 3) angular momentum about the centre of mass
+      R: (B, 5, 3, 3) orientation, body frame -> world (stored row-major as 9 values)
+      omega: (B, 5, 3) angular velocity (R I0^-1 R^T L)
       status: (B,) i32 0 ok, 1 diverged (then frozen)
       diverged_step: (B,) i32 step at which the vehicle diverged, -1 if it did not
-      X: (B, n_points) vec3 world positions of all points, filled by ``write_points``
+      X: (B, n_points, 3) world positions of all points, filled by ``write_points``
     """
 
-    def __init__(self, batch: Batch, dtype):
-        B = batch.n_vehicles
-        self.x = _vec(3, dtype, (B, 5))
-        self.v = _vec(3, dtype, (B, 5))
-        self.L = _vec(3, dtype, (B, 5))
-        self.R = ti.Matrix.field(3, 3, dtype, (B, 5))
-        self.omega = _vec(3, dtype, (B, 5))
-        self.status = ti.field(ti.i32, B)
-        self.diverged_step = ti.field(ti.i32, B)
-        self.X = _vec(3, dtype, (B, batch.n_points))
+    def __init__(self, batch: Batch, dtype, lanes: Lanes):
+        self.lanes = lanes
+        F = lanes.field
+        self.x = F(dtype, (5, 3))
+        self.v = F(dtype, (5, 3))
+        self.L = F(dtype, (5, 3))
+        self.R = F(dtype, (5, 9))
+        self.omega = F(dtype, (5, 3))
+        self.status = F(ti.i32)
+        self.diverged_step = F(ti.i32)
+        self.X = F(dtype, (batch.n_points, 3))
         self.load(batch)
 
-    def load(self, b: Batch):
+    def load(self, b: Batch) -> None:
         """Set the state to a :class:`Batch`'s initial state."""
-        _put(self.x, b.x)
-        _put(self.v, b.v)
-        _put(self.L, b.L)
-        _put(self.R, b.R)
+        put, B = self.lanes.put, b.n_vehicles
+        put(self.x, b.x)
+        put(self.v, b.v)
+        put(self.L, b.L)
+        put(self.R, b.R.reshape(B, 5, 9))
         inv_I = np.linalg.inv(b.group_inertia)
-        omega = np.einsum("bgij,bgjk,bglk,bgl->bgi", b.R, inv_I, b.R, b.L)
-        _put(self.omega, omega)
-        self.status.fill(0)
-        self.diverged_step.fill(-1)
+        put(self.omega, np.einsum("bgij,bgjk,bglk,bgl->bgi", b.R, inv_I, b.R, b.L))
+        put(self.status, 0)
+        put(self.diverged_step, -1)
 
     def to_numpy(self) -> dict:
         """Group state as NumPy arrays, batch axis first."""
-        return {k: getattr(self, k).to_numpy() for k in ("x", "v", "L", "R", "omega", "status",
-                                                          "diverged_step")}
+        g = self.lanes.get
+        out = {k: g(getattr(self, k)) for k in ("x", "v", "L", "omega", "status", "diverged_step")}
+        out["R"] = g(self.R).reshape(-1, 5, 3, 3)
+        return out
+
+    def points(self) -> np.ndarray:
+        return self.lanes.get(self.X)
 
 
 @ti.data_oriented
@@ -146,21 +176,20 @@ class Control:
       drive_mode: (B,) i32 0 about the axle with reaction on the body, 1 external about world +y
     """
 
-    def __init__(self, batch: Batch, dtype):
-        B = batch.n_vehicles
-        self.wheel_torque = ti.field(dtype, (B, 4))
-        self.drive_mode = ti.field(ti.i32, B)
+    def __init__(self, batch: Batch, dtype, lanes: Lanes):
+        self.lanes = lanes
+        self.wheel_torque = lanes.field(dtype, (4,))
+        self.drive_mode = lanes.field(ti.i32)
         self.load(batch)
 
     def load(self, batch: Batch) -> None:
         """Set the controls to a :class:`Batch`'s values."""
-        _put(self.wheel_torque, batch.wheel_torque)
-        _put(self.drive_mode, batch.drive_mode)
+        self.lanes.put(self.wheel_torque, batch.wheel_torque)
+        self.lanes.put(self.drive_mode, batch.drive_mode)
 
-    def set_wheel_torque(self, torque):
+    def set_wheel_torque(self, torque) -> None:
         """Set the drive torque: one value, (B,) per vehicle or (B, 4) per wheel."""
         t = np.asarray(torque, dtype=float)
-        B = self.wheel_torque.shape[0]
         if t.ndim == 1:
             t = t[:, None]
-        _put(self.wheel_torque, np.ascontiguousarray(np.broadcast_to(t, (B, 4))))
+        self.lanes.put(self.wheel_torque, np.broadcast_to(t, (self.lanes.n_vehicles, 4)))

@@ -15,4 +15,7 @@ def init(arch: str = "cpu", fp: int | str = 64, **kwargs) -> None:
     if arch not in ARCHS:
         raise ValueError(f"arch = {arch!r}: must be one of {', '.join(ARCHS)}")
     kwargs.setdefault("log_level", ti.WARN)
+    # Taichi's own "advanced" IR optimisation takes ~10x longer on the fused lane kernel
+    # for no measurable speed-up (LLVM still optimises): off by default.
+    kwargs.setdefault("advanced_optimization", False)
     ti.init(arch=getattr(ti, ARCHS[arch]), default_fp=ti.f32 if fp == "32" else ti.f64, **kwargs)

@@ -14,8 +14,9 @@ import numpy as np
 import taichi as ti
 
 from .builder import BODY, Batch, build_batch
-from .fields import Control, Model, State
+from .fields import Control, Lanes, Model, State
 from .ground import ground_module
+from .lanes import cross, dot, load_rows, matvec, row, select_rows, store_rows, vec3, zero3
 from .passes.apply_drive import drive_torque
 from .passes.eval_ground_contacts import contact_force
 from .passes.eval_springs import spring_force
@@ -39,11 +40,12 @@ class Simulator:
     ``per_vehicle`` maps any per-vehicle scene key (``Scene.per_vehicle_keys()``,
     e.g. ``"ground.params.A"``, ``"vehicle.body_mass"``) to an array of B values.
     Precision follows ``ti.init(default_fp=...)``; the scene's ``run.precision``
-    must agree (see :func:`taichi_vehicle.init`).
+    must agree (see :func:`taichi_vehicle.init`). ``lanes`` vehicles share one thread
+    in SIMD lanes (default 8 for float32, 4 for float64).
     """
 
     def __init__(self, scene: Scene, n_vehicles: int | None = None, per_vehicle: dict | None = None,
-                 check_precision: bool = True):
+                 check_precision: bool = True, lanes: int | None = None):
         self.scene = scene
         fp = current_fp()
         want = ti.f32 if scene["run.precision"] == "f32" else ti.f64
@@ -56,138 +58,166 @@ class Simulator:
         self.batch: Batch = build_batch(scene, n_vehicles, per_vehicle)
         self.n_vehicles = self.batch.n_vehicles
         self.n_rim = self.batch.n_rim
-        self.model = Model(self.batch, fp)
-        self.state = State(self.batch, fp)
-        self.control = Control(self.batch, fp)
-        g = ground_module(scene.ground_expr)
-        self._ground_H, self._ground_H_grad = g.ground_H, g.ground_H_grad
+        self.fast = fp == ti.f32       # polynomial sin/cos (~1e-7) in float32 runs
+        self.lanes = Lanes(self.n_vehicles, lanes or (8 if fp == ti.f32 else 4))
+        self.model = Model(self.batch, fp, self.lanes)
+        self.state = State(self.batch, fp, self.lanes)
+        self.control = Control(self.batch, fp, self.lanes)
+        g = ground_module(scene.ground_expr, fast_trig=self.fast)
+        self._ground_prep, self._ground_H, self._ground_H_grad = g.ground_prep, g.ground_H, g.ground_H_grad
         self.dt = float(scene["run.dt"])
         self.steps_per_frame = scene.steps_per_frame
         self.step_count = 0
-        bytes_per_frame = self.n_vehicles * 10 * np.dtype(np.float64).itemsize
+        bytes_per_frame = self.lanes.n_packs * self.lanes.L * 10 * np.dtype(np.float64).itemsize
         self.max_chunk = int(max(1, min(4096, _RECORD_BYTES // bytes_per_frame)))
-        B, C = self.n_vehicles, self.max_chunk
-        self._rec_com = ti.Vector.field(3, fp, (C, B))
-        self._rec_vel = ti.Vector.field(3, fp, (C, B))
-        self._rec_spin = ti.Vector.field(4, fp, (C, B))
+        C = self.max_chunk
+        self._rec_com = ti.Vector.field(self.lanes.L, fp, (C, self.lanes.n_packs, 3))
+        self._rec_vel = ti.Vector.field(self.lanes.L, fp, (C, self.lanes.n_packs, 3))
+        self._rec_spin = ti.Vector.field(self.lanes.L, fp, (C, self.lanes.n_packs, 4))
 
     # ------------------------------------------------------------------ kernels
+    # Everything below is lane form (taichi_vehicle.lanes): one thread steps a pack of
+    # L vehicles; `pk` indexes packs; L-vectors, (3, L) 3-vectors, (9, L) matrices.
     @ti.func
-    def _ground_force(self, b, p, u):
-        """Ground force on a point at ``p`` moving with ``u`` (zero above the ground)."""
+    def _ground_force(self, pk, q, p, u):
+        """Ground force on points ``p`` moving with ``u`` (zero in lanes above the ground);
+        ``q`` holds the ground's parameter-only subexpressions of the pack."""
         m = self.model
-        prm = m.ground_params[b]
-        f = ti.Vector([0.0, 0.0, 0.0])
-        H = self._ground_H(p[0], p[1], p[2], prm)
-        if H < 0.0:
-            H2, gx, gy, gz = self._ground_H_grad(p[0], p[1], p[2], prm)
-            f = contact_force(u, H2, ti.Vector([gx, gy, gz]), m.ground_stiffness[b],
-                              m.ground_friction[b], m.ground_damping[b], m.ground_friction_reg[b])
+        x, y, z = row(p, 0), row(p, 1), row(p, 2)
+        H = self._ground_H(x, y, z, q)
+        f = zero3(H)
+        inside = H < 0.0
+        if inside.any():
+            H2, gx, gy, gz = self._ground_H_grad(x, y, z, q)
+            fc = contact_force(u, H2, gx, gy, gz, m.ground_stiffness[pk], m.ground_friction[pk],
+                               m.ground_damping[pk], m.ground_friction_reg[pk])
+            f = select_rows(inside, fc, f)
         return f
 
     @ti.func
-    def _step_wheel(self, b, w, dt, xb, vb, wb, Rb):
-        """Passes 1-5 for wheel ``w`` of vehicle ``b``; returns the force and torque
-        (about the body's COM) that its spokes and its axle ends' ground contact put
-        on the body. The wheel's state is updated in place in ``State``."""
+    def _step_wheel(self, pk, q, w, dt, xb, vb, wb, Rb, alive):
+        """Passes 1-5 for wheel ``w`` of pack ``pk``; returns the force and torque (about
+        the body's COM) that its spokes put on the body. The wheel's state is updated in
+        place in ``State`` (in lanes still alive)."""
         m, s, c = self.model, self.state, self.control
+        fast = ti.static(self.fast)
+        I = (pk, w)
         # 1. rotate the wheel
-        Rw = rotate_group(s.R[b, w], s.omega[b, w], dt)
-        xw, vw, ww = s.x[b, w], s.v[b, w], s.omega[b, w]
-        a0 = Rb @ m.axle_offset[b, 2 * w]
-        a1 = Rb @ m.axle_offset[b, 2 * w + 1]
+        R0 = load_rows(s.R, I, 9)
+        ww = load_rows(s.omega, I, 3)
+        Rw = rotate_group(R0, ww, dt, fast)
+        xw, vw = load_rows(s.x, I, 3), load_rows(s.v, I, 3)
+        a0 = matvec(Rb, load_rows(m.axle_offset, (pk, 2 * w), 3))
+        a1 = matvec(Rb, load_rows(m.axle_offset, (pk, 2 * w + 1), 3))
         pa0, pa1 = xb + a0, xb + a1
-        ua0, ua1 = vb + wb.cross(a0), vb + wb.cross(a1)
-        S, D = m.spring_stiffness[b], m.spring_damping[b]
-        Fw = ti.Vector([0.0, 0.0, -m.gravity[b]]) / m.inv_mass[b, w]
-        Tw = ti.Vector([0.0, 0.0, 0.0])
-        Fa0 = ti.Vector([0.0, 0.0, 0.0])
-        Fa1 = ti.Vector([0.0, 0.0, 0.0])
+        ua0, ua1 = vb + cross(wb, a0), vb + cross(wb, a1)
+        S, D = m.spring_stiffness[pk], m.spring_damping[pk]
+        zero = S * 0.0
+        Fw = vec3(zero, zero, -m.gravity[pk] / m.inv_mass[pk, w])
+        Tw = zero3(zero)
+        Fa0 = zero3(zero)
+        Fa1 = zero3(zero)
         # 2.+3. spokes and ground on every rim point; the point's state is a temporary
         for r in range(self.n_rim):
-            rr = Rw @ m.rim_offset[b, w, r]
+            rr = matvec(Rw, load_rows(m.rim_offset, (pk, w, r), 3))
             p = xw + rr
-            u = vw + ww.cross(rr)
-            f0 = spring_force(p, u, pa0, ua0, S, D, m.spring_rest[b, w, r, 0])
-            f1 = spring_force(p, u, pa1, ua1, S, D, m.spring_rest[b, w, r, 1])
-            fp = f0 + f1 + self._ground_force(b, p, u)
+            u = vw + cross(ww, rr)
+            f0 = spring_force(p, u, pa0, ua0, S, D, m.spring_rest[pk, w, r, 0])
+            f1 = spring_force(p, u, pa1, ua1, S, D, m.spring_rest[pk, w, r, 1])
+            fp = f0 + f1 + self._ground_force(pk, q, p, u)
             Fw += fp
-            Tw += rr.cross(fp)
+            Tw += cross(rr, fp)
             Fa0 -= f0
             Fa1 -= f1
         # 4. drive torque on the wheel, its reaction on the body
-        tw, tb = drive_torque(c.wheel_torque[b, w], c.drive_mode[b], Rb @ m.axle_axis[b, w])
+        tw, tb = drive_torque(c.wheel_torque[pk, w], c.drive_mode[pk], matvec(Rb, load_rows(m.axle_axis, I, 3)))
         Tw += tw
-        # 5. integrate the wheel
-        xn, vn, ln = integrate_group(xw, vw, s.L[b, w], Fw, Tw, m.inv_mass[b, w], dt)
-        s.x[b, w], s.v[b, w], s.L[b, w], s.R[b, w] = xn, vn, ln, Rw
-        s.omega[b, w] = angular_velocity(Rw, m.inv_inertia[b, w], ln)
-        return Fa0 + Fa1, a0.cross(Fa0) + a1.cross(Fa1) + tb
+        # 5. integrate the wheel (lanes of frozen vehicles keep their state)
+        xn, vn, ln = integrate_group(xw, vw, load_rows(s.L, I, 3), Fw, Tw, m.inv_mass[pk, w], dt)
+        store_rows(s.x, I, select_rows(alive, xn, xw))
+        store_rows(s.v, I, select_rows(alive, vn, vw))
+        store_rows(s.L, I, select_rows(alive, ln, load_rows(s.L, I, 3)))
+        store_rows(s.R, I, select_rows(alive, Rw, R0))
+        store_rows(s.omega, I, select_rows(alive, angular_velocity(Rw, load_rows(m.inv_inertia, I, 9), ln), ww))
+        return Fa0 + Fa1, cross(a0, Fa0) + cross(a1, Fa1) + tb, dot(vn, vn)
 
     @ti.kernel
     def _advance(self, n_frames: ti.i32, substeps: ti.i32, dt: float, step0: ti.i32):
         m, s = self.model, self.state
-        for b in range(self.n_vehicles):
+        fast = ti.static(self.fast)
+        for pk in range(self.lanes.n_packs):
             # the body's state lives in registers for the whole launch; the wheels'
             # in State (one load and store per substep, L1-resident)
-            xb, vb, Lb, wb, Rb = s.x[b, BODY], s.v[b, BODY], s.L[b, BODY], s.omega[b, BODY], s.R[b, BODY]
-            vmax2 = m.max_speed[b] * m.max_speed[b]
-            alive = s.status[b] == 0
+            I = (pk, BODY)
+            xb, vb = load_rows(s.x, I, 3), load_rows(s.v, I, 3)
+            Lb, wb, Rb = load_rows(s.L, I, 3), load_rows(s.omega, I, 3), load_rows(s.R, I, 9)
+            vmax2 = m.max_speed[pk] * m.max_speed[pk]
+            q = self._ground_prep(load_rows(m.ground_params, (pk,), self.model.n_params))
+            alive = s.status[pk] == 0
+            div_step = s.diverged_step[pk]
+            zero = vmax2 * 0.0
+            nan = zero + ti.math.nan
             step = step0
             for f in range(n_frames):
-                if alive:
-                    for k in range(substeps):
-                        # 1. rotate the body (wheels rotate in _step_wheel)
-                        Rb = rotate_group(Rb, wb, dt)
-                        Fb = ti.Vector([0.0, 0.0, -m.gravity[b]]) / m.inv_mass[b, BODY]
-                        Tb = ti.Vector([0.0, 0.0, 0.0])
+                for k in range(substeps):
+                    if alive.any():
+                        # 1. rotate the body (the wheels rotate in _step_wheel)
+                        Rb_new = rotate_group(Rb, wb, dt, fast)
+                        Fb = vec3(zero, zero, -m.gravity[pk] / m.inv_mass[pk, BODY])
+                        Tb = zero3(zero)
                         # 3. ground on the body's own points (a flipped car lands on them)
                         for j in range(8):
-                            a = Rb @ m.axle_offset[b, j]
-                            fa = self._ground_force(b, xb + a, vb + wb.cross(a))
+                            a = matvec(Rb_new, load_rows(m.axle_offset, (pk, j), 3))
+                            fa = self._ground_force(pk, q, xb + a, vb + cross(wb, a))
                             Fb += fa
-                            Tb += a.cross(fa)
+                            Tb += cross(a, fa)
                         # 1.-5. each wheel: rotate, spokes, ground, drive, integrate
-                        ok = True
+                        ok = alive
                         for w in range(4):
-                            fw, tw = self._step_wheel(b, w, dt, xb, vb, wb, Rb)
+                            fw, tw, v2 = self._step_wheel(pk, q, w, dt, xb, vb, wb, Rb_new, alive)
                             Fb += fw
                             Tb += tw
-                            ok = ok and (s.v[b, w].norm_sqr() < vmax2)  # False for NaN
+                            ok = ok & (v2 < vmax2)          # False for NaN
                         # 5. integrate the body
-                        xb, vb, Lb = integrate_group(xb, vb, Lb, Fb, Tb, m.inv_mass[b, BODY], dt)
-                        wb = angular_velocity(Rb, m.inv_inertia[b, BODY], Lb)
-                        step += 1
+                        xn, vn, ln = integrate_group(xb, vb, Lb, Fb, Tb, m.inv_mass[pk, BODY], dt)
+                        wn = angular_velocity(Rb_new, load_rows(m.inv_inertia, I, 9), ln)
+                        xb, vb = select_rows(alive, xn, xb), select_rows(alive, vn, vb)
+                        Lb, wb = select_rows(alive, ln, Lb), select_rows(alive, wn, wb)
+                        Rb = select_rows(alive, Rb_new, Rb)
                         # divergence: a non-finite or runaway velocity freezes the vehicle
-                        if not (ok and vb.norm_sqr() < vmax2):
-                            alive = False
-                            s.status[b] = 1
-                            s.diverged_step[b] = step
-                            break
-                # record frame f (NaN once the vehicle is frozen)
-                nan = ti.math.nan
-                self._rec_com[f, b] = ti.Vector([nan, nan, nan])
-                self._rec_vel[f, b] = ti.Vector([nan, nan, nan])
-                self._rec_spin[f, b] = ti.Vector([nan, nan, nan, nan])
-                if alive:
-                    self._rec_com[f, b] = xb
-                    self._rec_vel[f, b] = vb
-                    for w in ti.static(range(4)):
-                        self._rec_spin[f, b][w] = s.omega[b, w].dot(Rb @ m.axle_axis[b, w])
-            if n_frames > 0:
-                s.x[b, BODY], s.v[b, BODY], s.L[b, BODY], s.omega[b, BODY] = xb, vb, Lb, wb
-                s.R[b, BODY] = orthonormalize(Rb)
+                        ok = ok & (dot(vn, vn) < vmax2)
+                        div_step = ti.select(alive & ~ok, step + 1, div_step)
+                        alive = ok
+                    step += 1
+                # end of frame: remove round-off drift of the orientations, record the frame
+                Rb = orthonormalize(Rb)
                 for w in range(4):
-                    s.R[b, w] = orthonormalize(s.R[b, w])
+                    store_rows(s.R, (pk, w), orthonormalize(load_rows(s.R, (pk, w), 9)))
+                store_rows(self._rec_com, (f, pk), select_rows(alive, xb, vec3(nan, nan, nan)))
+                store_rows(self._rec_vel, (f, pk), select_rows(alive, vb, vec3(nan, nan, nan)))
+                for w in range(4):
+                    axis = matvec(Rb, load_rows(m.axle_axis, (pk, w), 3))
+                    self._rec_spin[f, pk, w] = ti.select(alive, dot(load_rows(s.omega, (pk, w), 3), axis), nan)
+            store_rows(s.x, I, xb)
+            store_rows(s.v, I, vb)
+            store_rows(s.L, I, Lb)
+            store_rows(s.omega, I, wb)
+            store_rows(s.R, I, Rb)
+            s.status[pk] = ti.select(alive, 0, 1)
+            s.diverged_step[pk] = div_step
 
     @ti.kernel
     def _write_points(self):
         """State.X <- world positions of every point (for recording and rendering)."""
         m, s = self.model, self.state
-        for b, w, r in ti.ndrange(self.n_vehicles, 4, self.n_rim):
-            s.X[b, w * self.n_rim + r] = s.x[b, w] + s.R[b, w] @ m.rim_offset[b, w, r]
-        for b, j in ti.ndrange(self.n_vehicles, 8):
-            s.X[b, 4 * self.n_rim + j] = s.x[b, BODY] + s.R[b, BODY] @ m.axle_offset[b, j]
+        for pk, w, r in ti.ndrange(self.lanes.n_packs, 4, self.n_rim):
+            X = load_rows(s.x, (pk, w), 3) + matvec(load_rows(s.R, (pk, w), 9),
+                                                    load_rows(m.rim_offset, (pk, w, r), 3))
+            store_rows(s.X, (pk, w * self.n_rim + r), X)
+        for pk, j in ti.ndrange(self.lanes.n_packs, 8):
+            X = load_rows(s.x, (pk, BODY), 3) + matvec(load_rows(s.R, (pk, BODY), 9),
+                                                       load_rows(m.axle_offset, (pk, j), 3))
+            store_rows(s.X, (pk, 4 * self.n_rim + j), X)
 
     # ------------------------------------------------------------------ host API
     def compile(self) -> None:
@@ -212,9 +242,10 @@ class Simulator:
             k = min(self.max_chunk, n_frames - done)
             self._advance(k, substeps, self.dt, self.step_count)
             self.step_count += k * substeps
-            out["body_com"].append(self._rec_com.to_numpy()[:k])
-            out["body_vel"].append(self._rec_vel.to_numpy()[:k])
-            out["wheel_spin"].append(self._rec_spin.to_numpy()[:k])
+            get = self.lanes.get
+            out["body_com"].append(get(self._rec_com, lead=1)[:k])
+            out["body_vel"].append(get(self._rec_vel, lead=1)[:k])
+            out["wheel_spin"].append(get(self._rec_spin, lead=1)[:k])
             done += k
         B = self.n_vehicles
         empty = {"body_com": (0, B, 3), "body_vel": (0, B, 3), "wheel_spin": (0, B, 4)}
@@ -251,7 +282,7 @@ class Simulator:
     def points(self) -> np.ndarray:
         """(B, n_points, 3) world positions of every point now."""
         self._write_points()
-        return self.state.X.to_numpy()
+        return self.state.points()
 
     def body_state(self) -> dict:
         """Current group state as NumPy arrays (see :class:`State`)."""

@@ -34,8 +34,11 @@ def test_rodrigues_matches_rotation_matrix():
 
     @ti.kernel
     def k(dt: float):
-        for i in range(n):
-            out[i] = rotate_group(Rin[i], w[i], dt)
+        for i in range(n):   # lane form with one lane: (9, 1) matrices and (3, 1) vectors
+            R = ti.Matrix([[Rin[i][a // 3, a % 3]] for a in ti.static(range(9))])
+            Rn = rotate_group(R, ti.Matrix([[w[i][a]] for a in ti.static(range(3))]), dt, False)
+            for a in ti.static(range(9)):
+                out[i][a // 3, a % 3] = Rn[a, 0]
 
     dt = 0.1
     k(dt)
@@ -70,14 +73,17 @@ def test_ground_gradient_against_finite_differences(name, expr, params):
     pts = ti.Vector.field(3, float, n)
     res = ti.Vector.field(4, float, n)
     pts.from_numpy(P)
-    pv = ti.Vector(list(p))
+    pv = ti.Matrix([[v] for v in p])                   # lane form, one lane: (P, 1)
 
     @ti.kernel
     def k():
         for i in range(n):
-            h_, a, b, c = mod.ground_H_grad(pts[i][0], pts[i][1], pts[i][2], pv)
-            res[i] = ti.Vector([mod.ground_H(pts[i][0], pts[i][1], pts[i][2], pv), a, b, c])
-            assert ti.abs(h_ - res[i][0]) <= 1e-12
+            q = mod.ground_prep(pv)
+            x, y, z = ti.Vector([pts[i][0]]), ti.Vector([pts[i][1]]), ti.Vector([pts[i][2]])
+            h_, a, b, c = mod.ground_H_grad(x, y, z, q)
+            h = mod.ground_H(x, y, z, q)
+            res[i] = ti.Vector([h[0], a[0], b[0], c[0]])
+            assert ti.abs(h_[0] - h[0]) <= 1e-12
 
     k()
     assert np.allclose(res.to_numpy(), np.stack([H, gx, gy, gz], 1), rtol=1e-12, atol=1e-12)

@@ -23,12 +23,13 @@ def cache_dir() -> Path:
     return path
 
 
-def ground_module(g: GroundExpr):
-    """Import (writing first if needed) the module holding ``ground_H``/``ground_H_grad``."""
-    name = f"taichi_vehicle_ground_{g.key}"
+def ground_module(g: GroundExpr, fast_trig: bool = False):
+    """Import (writing first if needed) the module holding ``ground_prep``, ``ground_H``
+    and ``ground_H_grad`` (see :func:`taichi_source`)."""
+    name = f"taichi_vehicle_ground_{g.key}{'_fast' if fast_trig else ''}"
     if name in sys.modules:
         return sys.modules[name]
-    src = taichi_source(g)
+    src = taichi_source(g, fast_trig)
     path = cache_dir() / f"{name}.py"
     if not path.exists() or path.read_text() != src:
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")

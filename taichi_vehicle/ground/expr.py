@@ -198,11 +198,43 @@ def _print(expr, names: dict, backend: str) -> str:
     raise GroundExpressionError(f"cannot print {expr!r}")
 
 
-def _body(g: GroundExpr, backend: str, with_grad: bool, indent: str) -> list[str]:
+def hoist_parameters(g: GroundExpr):
+    """Split H and its gradient into parameter-only subexpressions q_i (computed once per
+    vehicle, e.g. tan(angle*pi/180)) and point expressions of x, y, z and q.
+
+    Returns ``(q_exprs, H, grad)`` with the q's as SymPy expressions of the parameters."""
+    params = {g.symbols[n] for n in g.param_names}
+    qs: dict = {}
+
+    def walk(e):
+        if e.is_Atom:
+            return e
+        if e.free_symbols and e.free_symbols <= params:
+            if e not in qs:
+                qs[e] = sp.Symbol(f"q_{len(qs)}", real=True)
+            return qs[e]
+        return e.func(*[walk(a) for a in e.args])
+
+    H = walk(g.H)
+    grad = tuple(walk(d) for d in g.grad)
+    # bare parameters used directly also go through q, so the point code only sees q
+    for n in g.param_names:
+        sym = g.symbols[n]
+        if any(sym in e.free_symbols for e in (H, *grad)):
+            q = qs.setdefault(sym, sp.Symbol(f"q_{len(qs)}", real=True))
+            H, grad = H.subs(sym, q), tuple(d.subs(sym, q) for d in grad)
+    return list(qs), H, grad
+
+
+def _body(g: GroundExpr, backend: str, with_grad: bool, indent: str, exprs=None,
+          q_names=None) -> list[str]:
     names = {c: c for c in COORDS}
     for i, n in enumerate(g.param_names):
         names[n] = f"p[{i}]" if backend == "ti" else f"p[..., {i}]"
-    exprs = [g.H, *g.grad] if with_grad else [g.H]
+    for i, n in enumerate(q_names or []):
+        names[n] = f"qr_{i}"
+    if exprs is None:
+        exprs = [g.H, *g.grad] if with_grad else [g.H]
     subs, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("t_"))
     lines = []
     for sym, e in subs:
@@ -216,20 +248,43 @@ def _body(g: GroundExpr, backend: str, with_grad: bool, indent: str) -> list[str
     return lines
 
 
-def taichi_source(g: GroundExpr) -> str:
-    """Source of a module with ``ground_H(x, y, z, p)`` and ``ground_H_grad``."""
+def taichi_source(g: GroundExpr, fast_trig: bool = False) -> str:
+    """Source of a module of lane-form ``ti.func`` s (see :mod:`taichi_vehicle.lanes`):
+    ``ground_prep(p) -> q``, the parameter-only subexpressions, computed once per
+    vehicle from the (P, L) parameter rows ``p``; ``ground_H(x, y, z, q)`` and
+    ``ground_H_grad(x, y, z, q) -> (H, Hx, Hy, Hz)`` for L-vectors x, y, z.
+
+    ``fast_trig`` prints sin/cos of point coordinates as polynomials (for float32,
+    where they are ~1e-7 accurate, vectorise, and are several times cheaper)."""
+    q_exprs, H, grad = hoist_parameters(g)
+    q_names = [f"q_{i}" for i in range(len(q_exprs))]
+    p_names = {n: f"pr_{i}" for i, n in enumerate(g.param_names)}
+    prep = [_print(e, p_names, "ti") for e in q_exprs] or ["0.0 * pr_0"]
+    q_rows = [f"    qr_{i} = row(q, {i})" for i in range(len(q_exprs))]
+    point_h = q_rows + _body(g, "ti", False, "    ", [H], q_names)
+    point_hg = q_rows + _body(g, "ti", True, "    ", [H, *grad], q_names)
+    if fast_trig:
+        fix = lambda lines: [ln.replace("ti.cos(", "fast_cos(").replace("ti.sin(", "fast_sin(")  # noqa: E731
+                             for ln in lines]
+        point_h, point_hg = fix(point_h), fix(point_hg)
+    n_p = max(1, len(g.param_names))
     out = [
-        f'"""Generated from H = {g.source!r}; parameters {list(g.param_names)}. Do not edit."""',
-        "import taichi as ti", "", "",
-        "@ti.func", "def _sign(v):", "    return ti.select(v > 0, 1.0, ti.select(v < 0, -1.0, 0.0))", "", "",
-        "@ti.func", "def _atan(v):", "    return ti.atan2(v, 1.0)", "", "",
+        f'"""Generated from H = {g.source!r}; parameters {list(g.param_names)}'
+        f'{"; fast trig" if fast_trig else ""}. Do not edit."""',
+        "import taichi as ti", "",
+        "from taichi_vehicle.lanes import fast_cos, fast_sin, row", "", "",
+        "@ti.func", "def _sign(v):", "    return ti.select(v > 0, v * 0.0 + 1.0, ti.select(v < 0, v * 0.0 - 1.0, v * 0.0))", "", "",
+        "@ti.func", "def _atan(v):", "    return ti.atan2(v, v * 0.0 + 1.0)", "", "",
         "@ti.func", "def _sinh(v):", "    return 0.5 * (ti.exp(v) - ti.exp(-v))", "", "",
         "@ti.func", "def _cosh(v):", "    return 0.5 * (ti.exp(v) + ti.exp(-v))", "", "",
-        "@ti.func", "def ground_H(x, y, z, p):", '    """H(x, y, z) for parameter vector p."""',
-        *_body(g, "ti", False, "    "), "", "",
-        "@ti.func", "def ground_H_grad(x, y, z, p):",
+        "@ti.func", "def ground_prep(p):", '    """Parameter-only subexpressions q of the parameter rows p."""',
+        *[f"    pr_{i} = row(p, {i})" for i in range(n_p)],
+        f"    return ti.Matrix.rows([{', '.join(f'{e} + 0.0 * pr_0' for e in prep)}])", "", "",
+        "@ti.func", "def ground_H(x, y, z, q):", '    """H(x, y, z)."""',
+        *point_h, "", "",
+        "@ti.func", "def ground_H_grad(x, y, z, q):",
         '    """H and its exact gradient (dH/dx, dH/dy, dH/dz)."""',
-        *_body(g, "ti", True, "    "), "",
+        *point_hg, "",
     ]
     return "\n".join(out)
 

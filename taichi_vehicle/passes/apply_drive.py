@@ -1,20 +1,19 @@
-"""Pass 4: the drive torque on each wheel, and its reaction on the body."""
+"""Pass 4: the drive torque on each wheel, and its reaction on the body (lane form)."""
 
 import taichi as ti
+
+from ..lanes import bc, select_rows, vec3
 
 
 @ti.func
 def drive_torque(torque, mode, axle_world):
-    """(torque on the wheel, torque on the body) for one wheel.
+    """(torque on the wheel, torque on the body) for one wheel, per lane.
 
     mode 0 ('axle'): ``torque`` about the wheel's axle, the opposite on the body.
-    mode 1 ('external_world_y'): about world +y on the wheel only, as the
-    original scripts did (an external torque, no reaction).
-    """
-    axis = axle_world
-    reaction = 1.0
-    if mode == 1:
-        axis = ti.Vector([0.0, 1.0, 0.0])
-        reaction = 0.0
-    tw = torque * axis
-    return tw, -reaction * tw
+    mode 1 ('external_world_y'): about world +y on the wheel only, as the original
+    scripts did (an external torque, no reaction)."""
+    zero = torque * 0.0
+    world_y = vec3(zero, zero + 1.0, zero)
+    external = mode == 1
+    tw = select_rows(external, world_y, axle_world) * bc(torque)
+    return tw, tw * bc(ti.select(external, zero, zero - 1.0))

@@ -1,25 +1,25 @@
-"""Pass 3: penalty and Coulomb friction force of the ground (paper, equation (10))."""
+"""Pass 3: penalty and Coulomb friction force of the ground (paper, equation (10)), lane form."""
 
 import taichi as ti
 
+from ..lanes import bc, dot, vec3
+
 
 @ti.func
-def contact_force(u, H, grad, S, mu, c, reg):
-    """Force on a point with H < 0, velocity ``u``, ground gradient ``grad``.
+def contact_force(u, H, gx, gy, gz, S, mu, c, reg):
+    """Force on a point with H < 0, velocity ``u`` and ground gradient (gx, gy, gz).
 
     depth = -H/|grad H|, n = grad H/|grad H|;
-    F = S depth n - mu S depth Ut/|Ut| (zero friction where Ut = 0), with
+    F = S depth n - mu S depth Ut/|Ut| (zero friction where Ut = 0), with the
     options: normal damping -c (u.n) n (the normal force never pulls), and a
     regularised friction Ut/sqrt(|Ut|^2 + reg^2) instead of Ut/|Ut| when reg > 0.
-    """
-    inv_g = 1.0 / grad.norm()
-    n = grad * inv_g
+    Lanes not in contact must be masked out by the caller."""
+    inv_g = 1.0 / ti.sqrt(gx * gx + gy * gy + gz * gz)
+    n = vec3(gx * inv_g, gy * inv_g, gz * inv_g)
     depth = -H * inv_g
-    un = u.dot(n)
+    un = dot(u, n)
     fn = ti.max(S * depth - c * un, 0.0)
-    ut = u - un * n
-    ut2 = ut.dot(ut)
-    f = fn * n
-    if ut2 + reg * reg > 0.0:
-        f -= (mu * S * depth / ti.sqrt(ut2 + reg * reg)) * ut
-    return f
+    ut = u - n * bc(un)
+    w = dot(ut, ut) + reg * reg
+    fric = ti.select(w > 0.0, mu * S * depth / ti.sqrt(ti.select(w > 0.0, w, 1.0)), 0.0)
+    return n * bc(fn) - ut * bc(fric)
