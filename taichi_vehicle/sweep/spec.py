@@ -126,8 +126,7 @@ class VarySpec:
 
     def grid_values(self) -> np.ndarray:
         if self.kind == "list":
-            vals = self.values
-            return np.array(vals, dtype=float if self.key.numeric else object)
+            return np.array(self.values, dtype=self._dtype())
         if self.n is None:
             raise SweepError(f"--vary {self.key.name}={self.text}: a grid needs the number of "
                              f"points: lo:hi:n (or use --samples)")
@@ -147,8 +146,13 @@ class VarySpec:
         else:
             v = np.exp(math.log(self.lo) + u * (math.log(self.hi) - math.log(self.lo)))
         if self.key.spec.kind == "int":
-            return np.round(v).astype(float)
+            return np.round(v).astype(np.int64)
         return v
+
+    def _dtype(self):
+        if not self.key.numeric:
+            return object
+        return np.int64 if self.key.spec.kind == "int" else np.float64
 
     def _cast(self, v: np.ndarray) -> np.ndarray:
         if self.key.spec.kind == "int":
@@ -157,7 +161,7 @@ class VarySpec:
                 raise SweepError(f"--vary {self.key.name}={self.text}: {self.key.name} takes whole "
                                  f"numbers but the range gives {v.tolist()}; choose lo, hi and n so "
                                  f"the steps are whole, or give a list")
-            return r
+            return r.astype(np.int64)
         return v
 
     def to_dict(self) -> dict:
@@ -274,7 +278,9 @@ def _check(info: KeyInfo, v, where: str):
         out = check_value(v, spec, f"{where}: {info.name}")
     except SceneError as exc:
         raise SweepError(str(exc)) from None
-    return float(out) if info.numeric else out
+    if not info.numeric:
+        return out
+    return int(out) if info.spec.kind == "int" else float(out)
 
 
 # --------------------------------------------------------------------------- the spec
@@ -359,7 +365,8 @@ class Points:
 
 
 def _int_option(v, name: str, lo: int, hi: int | None = None) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or (isinstance(v, float) and not v.is_integer()):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or (
+            isinstance(v, float) and not v.is_integer()):
         raise SweepError(f"{name} = {v!r}: expected a whole number")
     v = int(v)
     if v < lo or (hi is not None and v > hi):
