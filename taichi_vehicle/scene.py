@@ -143,6 +143,8 @@ class Scene:
 
     def with_overrides(self, overrides: dict) -> "Scene":
         raw = self.to_dict()
+        if raw["ground"]["kind"] != "custom":
+            raw["ground"].pop("H")          # resolved from the kind again
         for k, v in overrides.items():
             _set_dotted(raw, k, v, f"{self.source}: override")
         return validate(raw, self.source)
