@@ -24,6 +24,9 @@ GROUND_HIGH = (0.72, 0.74, 0.46)   # ... and at its highest; green stays the lar
 GRID = (0.20, 0.36, 0.18)          # 1 m grid lines drawn on the ground
 FOV = 45.0                          # vertical field of view, degrees
 VIEW_DIR = np.array([-0.35, -1.0, 0.45]) / np.linalg.norm([-0.35, -1.0, 0.45])  # target -> eye
+# for vehicles spread wider in y than in x (the lanes of a sweep): from behind and above, so
+# that the lanes run across the frame and progress along x reads as distance
+WIDE_VIEW_DIR = np.array([-1.0, -0.5, 0.9]) / np.linalg.norm([-1.0, -0.5, 0.9])
 LIGHT_DIR = np.array([-0.3, -0.5, 0.8]) / np.linalg.norm([-0.3, -0.5, 0.8])     # towards the light
 
 
@@ -113,7 +116,10 @@ class View:
     def elev_azim(self) -> tuple[float, float]:
         d = self.eye - self.target
         d = d / np.linalg.norm(d)
-        return float(np.degrees(np.arcsin(np.clip(d[2], -1, 1)))), float(np.degrees(np.arctan2(d[1], d[0])))
+        elev = float(np.degrees(np.arcsin(np.clip(d[2], -1, 1))))
+        if np.hypot(d[0], d[1]) < 1e-6:          # straight down: the up vector fixes the azimuth
+            return elev, float(np.degrees(np.arctan2(self.up[1], self.up[0]))) - 180.0
+        return elev, float(np.degrees(np.arctan2(d[1], d[0])))
 
 
 def _bbox(points: np.ndarray):
@@ -122,6 +128,24 @@ def _bbox(points: np.ndarray):
     if len(p) == 0:
         return np.zeros(3) - 1.0, np.zeros(3) + 1.0
     return p.min(axis=0), p.max(axis=0)
+
+
+PAD = np.array([2.5, 2.5, 0.5])   # room around the framed box, m
+FILL = 0.85                        # the framed box's share of the frame
+
+
+def fit_distance(direction, up, half, tan_v: float, aspect: float) -> float:
+    """Distance from the box's centre along ``direction`` at which every corner of the box
+    of half sizes ``half`` lies within FILL of the frame (vertical half-angle tan ``tan_v``)."""
+    fwd = -direction / np.linalg.norm(direction)
+    right = np.cross(fwd, up)
+    right /= np.linalg.norm(right)
+    upv = np.cross(right, fwd)
+    corners = np.array(np.meshgrid(*[(-h, h) for h in half], indexing="ij")).reshape(3, -1).T
+    depth_off = corners @ direction            # depth = d - corner . direction
+    need_x = np.abs(corners @ right) / (FILL * tan_v * aspect) + depth_off
+    need_y = np.abs(corners @ upv) / (FILL * tan_v) + depth_off
+    return float(max(need_x.max(), need_y.max(), 1.0))
 
 
 def make_view(mode: str, points: np.ndarray, aspect: float, region=None) -> View:
@@ -141,10 +165,10 @@ def make_view(mode: str, points: np.ndarray, aspect: float, region=None) -> View
         up = np.array([0.0, 1.0, 0.0])
         half = np.array([r * aspect, r, max(half[2], r * 0.5)])
     else:
-        r = max(float(np.linalg.norm(half)), 3.0)
-        eye = target + VIEW_DIR * (r / t) * 1.1
+        direction = VIEW_DIR if half[1] <= 1.5 * half[0] else WIDE_VIEW_DIR
         up = np.array([0.0, 0.0, 1.0])
-        half = np.full(3, r)
+        eye = target + direction * fit_distance(direction, up, half + PAD, t, aspect)
+        half = np.full(3, max(float(np.linalg.norm(half)), 3.0))
     return View(eye=eye, target=target, up=up, fov=FOV, half=half)
 
 

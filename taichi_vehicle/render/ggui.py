@@ -9,10 +9,27 @@ offscreen images too, but in a fixed small style.)
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import taichi as ti
 
 from .common import GRID, SKY, View, line_colors, valid_vehicles
+
+
+_LEVELS = ("trace", "debug", "info", "warn", "error", "critical")
+
+
+class _QuietTaichi:
+    """Silence Taichi's warnings while GGUI compiles its own copy kernels (under fp64 they
+    warn about f64 -> f32 stores in Taichi's code, not ours); restore the level after."""
+
+    def __enter__(self):
+        self.level = next((lv for lv in _LEVELS if ti._logging.is_logging_effective(lv)), "critical")
+        ti.set_logging_level(ti.ERROR)
+
+    def __exit__(self, *exc):
+        ti.set_logging_level(self.level)
 
 
 class GGUIUnavailable(RuntimeError):
@@ -33,11 +50,16 @@ class GGUIRenderer:
 
     name = "ggui"
 
-    def __init__(self, size, topo, mesh, colors: np.ndarray, line_width: float | None = None):
+    def __init__(self, size, topo, mesh, colors: np.ndarray, line_width: float | None = None, window=None):
         self.size = tuple(int(v) for v in size)
-        self.window = open_window(self.size)
+        self.window = window if window is not None else open_window(self.size)
         self.canvas = self.window.get_canvas()
-        self.scene = self.window.get_scene()
+        # The (deprecated) ti.ui.Scene, not window.get_scene(): in Taichi 1.7.4 SceneV2 copies
+        # each draw's vertices into a NumPy buffer that it frees before the frame is drawn, so
+        # a mesh now and then comes out missing or garbled; Scene keeps one buffer per field.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            self.scene = ti.ui.Scene()
         self.camera = ti.ui.Camera()
         self.topo, self.mesh = topo, mesh
         B, n = len(colors), topo.n_points
@@ -46,12 +68,14 @@ class GGUIRenderer:
         W, H = self.size
         self.width = line_width if line_width is not None else max(1.0, H / 300)
         f3 = lambda k: ti.Vector.field(3, ti.f32, max(1, k))  # noqa: E731
-        self.points = f3(B * n)
+        # one vertex field per draw call: Scene's buffer per field also holds the colours
+        self.points = {k: f3(B * n) for k in ("rims", "spokes", "body")}
         self.rim_col, self.spoke_col = f3(B * n), f3(B * n)
         self.idx = {k: ti.field(ti.i32, max(1, 2 * B * len(getattr(topo, k)))) for k in ("rims", "spokes", "body")}
         self.g_pos, self.g_nrm, self.g_col = f3(mesh.n_vertices), f3(mesh.n_vertices), f3(mesh.n_vertices)
         self.g_idx = ti.field(ti.i32, max(3, 3 * mesh.max_triangles))
         self.g_lines = f3(max(2, mesh.max_grid_vertices))
+        self._rgb = np.empty((H, W, 3), dtype=np.float32)
         self._mesh_version = None
         self._valid = None
         self.view = None
@@ -96,6 +120,10 @@ class GGUIRenderer:
     # ---------------------------------------------------------------- drawing
     def render(self, points: np.ndarray, view: View) -> np.ndarray:
         """Draw ``points`` (B, n_points, 3) seen from ``view``; (H, W, 3) uint8 image."""
+        with _QuietTaichi():
+            return self._render(points, view)
+
+    def _render(self, points: np.ndarray, view: View) -> np.ndarray:
         if self._mesh_version != self.mesh.version:
             self._upload_ground()
         valid = valid_vehicles(points)
@@ -103,7 +131,8 @@ class GGUIRenderer:
             self._upload_topology(valid)
         buf = np.zeros((self.n_vehicles, self.topo.n_points, 3), dtype=np.float32)
         buf[:self.n_valid] = points[valid]
-        self.points.from_numpy(buf.reshape(-1, 3))
+        for field in self.points.values():
+            field.from_numpy(buf.reshape(-1, 3))
         self.view = view
         cam, sc = self.camera, self.scene
         cam.position(*view.eye)
@@ -125,16 +154,20 @@ class GGUIRenderer:
         if self.n_valid:
             w = self.width
             k = self.n_valid
-            sc.lines(self.points, 0.7 * w, indices=self.idx["spokes"], per_vertex_color=self.spoke_col,
+            pt = self.points
+            sc.lines(pt["spokes"], 0.7 * w, indices=self.idx["spokes"], per_vertex_color=self.spoke_col,
                      index_count=2 * k * len(self.topo.spokes))
-            sc.lines(self.points, 1.6 * w, indices=self.idx["rims"], per_vertex_color=self.rim_col,
+            sc.lines(pt["rims"], 1.6 * w, indices=self.idx["rims"], per_vertex_color=self.rim_col,
                      index_count=2 * k * len(self.topo.rims))
-            sc.lines(self.points, 1.6 * w, indices=self.idx["body"], color=(0.0, 0.0, 0.0),
+            sc.lines(pt["body"], 1.6 * w, indices=self.idx["body"], color=(0.0, 0.0, 0.0),
                      index_count=2 * k * len(self.topo.body))
         self.canvas.scene(sc)
         img = self.window.get_image_buffer_as_numpy()          # (W, H, 4) float, origin bottom left
-        return np.ascontiguousarray(
-            (np.clip(img[:, ::-1, :3], 0, 1) * 255 + 0.5).astype(np.uint8).transpose(1, 0, 2))
+        out = self._rgb
+        np.multiply(img.transpose(1, 0, 2)[::-1, :, :3], 255.0, out=out)
+        out += 0.5
+        np.clip(out, 0, 255, out=out)
+        return out.astype(np.uint8)
 
     def project(self, xyz: np.ndarray) -> np.ndarray:
         """(N, 2) pixel (column, row from the top) of world points in the last frame."""
@@ -146,7 +179,29 @@ class GGUIRenderer:
         return np.stack([(ndc[:, 0] + 1) / 2 * W, (1 - (ndc[:, 1] + 1) / 2) * H], axis=1)
 
     def close(self):
+        destroy_window(self.window)
+        try:  # ti.ui.Scene keeps a buffer per field in module-level caches: let ours go
+            from taichi.ui import staging_buffer as sb
+
+            for f in [*self.points.values(), *self.idx.values(), self.g_pos, self.g_idx, self.g_lines]:
+                sb.vbo_field_cache.pop(f, None)
+                sb.indices_ndarray_cache.pop(f, None)
+        except (ImportError, AttributeError):
+            pass
+
+
+def destroy_window(window) -> None:
+    """Destroy a GGUI window. Its imgui context writes ``imgui.ini`` into the current folder
+    when it goes, so it goes from inside a temporary folder."""
+    import os
+    import tempfile
+
+    cwd = os.getcwd()
+    with tempfile.TemporaryDirectory() as tmp:
+        os.chdir(tmp)
         try:
-            self.window.destroy()
+            window.destroy()
         except Exception:  # noqa: BLE001 - already gone with its Taichi runtime
             pass
+        finally:
+            os.chdir(cwd)

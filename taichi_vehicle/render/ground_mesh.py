@@ -69,15 +69,17 @@ class GroundMesh:
     solved; :meth:`cover` moves it (re-solving) when the drawn vehicles leave it."""
 
     def __init__(self, source: str, param_names, params, extent, max_vertices: int = 40000,
-                 margin: float = 10.0, line_step: float = 1.0):
+                 margin: float = 10.0, line_step: float | None = None):
         self.fn = numpy_function(parse_ground(source, tuple(param_names)))
         self.params = np.asarray(params, dtype=float).reshape(-1)
         if self.params.size == 0:
             self.params = np.zeros(1)
         wx, wy = (max(float(v), 1.0) for v in extent)
         self.h = next((s for s in SPACINGS if (wx / s + 2) * (wy / s + 2) <= max_vertices), SPACINGS[-1])
-        self.line_step = max(line_step, self.h)
-        self.stride = int(round(self.line_step / self.h))
+        if line_step is None:        # at most about 60 grid lines across the larger side
+            line_step = next(s for s in (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 1e9) if max(wx, wy) / s <= 60)
+        self.stride = max(1, int(round(line_step / self.h)))
+        self.line_step = self.stride * self.h
         self.nx, self.ny = int(np.ceil(wx / self.h)) + 2, int(np.ceil(wy / self.h)) + 2
         self.margin = float(margin)
         self.origin = None       # (x0, y0) of vertex (0, 0)

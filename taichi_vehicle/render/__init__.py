@@ -1,0 +1,17 @@
+"""Rendering runs into PNG frames and a video: Taichi GGUI offscreen, or matplotlib.
+
+    from taichi_vehicle.render import Options, render_dir
+    render_dir("runs/cosine_wave", opts=Options(size=(1280, 720), camera="follow"))
+
+See ``docs/RENDERING.md``. Nothing here initialises Taichi at import.
+"""
+
+from .command import LiveRenderer, live_renderer, render_dir
+from .common import Topology, View, make_view, parse_size, vehicle_colors
+from .ground_mesh import GroundMesh, surface_z
+from .session import FrameRenderer, Options, make_backend
+from .video import VideoWriter, count_frames
+
+__all__ = ["FrameRenderer", "GroundMesh", "LiveRenderer", "Options", "Topology", "VideoWriter", "View",
+           "count_frames", "live_renderer", "make_backend", "make_view", "parse_size", "render_dir",
+           "surface_z", "vehicle_colors"]

@@ -1,0 +1,176 @@
+"""``taichi-vehicle render DIR`` and the ``--render`` options of ``taichi-vehicle run``.
+
+    taichi-vehicle render DIR [--every K] [--vehicles 0,5,9 | --all] [--size 1280x720]
+        [--camera follow|fixed|top] [--video mp4|gif|none] [--backend auto|ggui|mpl]
+    taichi-vehicle run SCENE --render [--render-every K] [--render-vehicles 0,5 | --render-all] ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .common import Topology, parse_size
+from .session import BACKENDS, CAMERAS, FrameRenderer, Options
+
+
+def _options(p, prefix: str, dest: str = "render_") -> None:
+    """The render options, named ``--{prefix}every`` etc. with dests ``render_every`` etc."""
+    a = lambda name, **kw: p.add_argument(f"--{prefix}{name}", dest=dest + name.replace("-", "_"), **kw)  # noqa: E731
+    a("every", type=int, default=1, metavar="K", help="render every K-th frame (default 1)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(f"--{prefix}vehicles", dest=dest + "vehicles", default=None, metavar="0,5,9",
+                   help="vehicles to draw (default: vehicle 0)")
+    g.add_argument(f"--{prefix}all", dest=dest + "all", action="store_true",
+                   help="draw every vehicle of the batch, each in its own colour")
+    a("size", default="1280x720", metavar="WxH", help="frame size in pixels (default 1280x720)")
+    a("camera", choices=CAMERAS, default="follow",
+      help="follow the drawn vehicles, a fixed view of the whole run, or a top view (default follow)")
+    a("video", choices=("mp4", "gif", "none"), default="mp4", help="video written beside the frames")
+    a("backend", choices=BACKENDS, default="auto",
+      help="ggui (Taichi, Vulkan), mpl (matplotlib) or auto: ggui where Vulkan works, else mpl")
+    a("fps", type=float, default=None, metavar="FPS", help="video frame rate (default: real time, at most 60)")
+    a("color-by", default=None, metavar="PARAM",
+      help="colour the vehicles by a ground parameter, e.g. A (default: one colour each)")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dir", help="a run's output folder (trajectory.npz recorded with --points)")
+    _options(p, "")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+
+
+def add_live_arguments(p: argparse.ArgumentParser) -> None:
+    """``run``'s options: --render and the render options prefixed with ``render-``."""
+    p.add_argument("--render", action="store_true",
+                   help="render frames and a video while running (see the render-* options)")
+    _options(p, "render-")
+
+
+def options_from_args(args) -> Options:
+    video = args.render_video
+    return Options(size=parse_size(args.render_size), camera=args.render_camera,
+                   every=max(1, int(args.render_every)), video=None if video == "none" else video,
+                   backend=args.render_backend, fps=args.render_fps, quiet=getattr(args, "quiet", False))
+
+
+def choose_vehicles(args, n: int) -> np.ndarray:
+    if args.render_all:
+        return np.arange(n)
+    if not args.render_vehicles:
+        return np.array([0])
+    try:
+        v = np.array([int(s) for s in str(args.render_vehicles).split(",") if s.strip()])
+    except ValueError:
+        raise ValueError(f"vehicles {args.render_vehicles!r}: expected indices such as 0,5,9") from None
+    bad = v[(v < 0) | (v >= n)]
+    if len(v) == 0 or len(bad):
+        raise ValueError(f"vehicles {args.render_vehicles!r}: indices must be 0..{n - 1}")
+    return v
+
+
+def color_values(name, scene_dict: dict, ground_params: np.ndarray):
+    """Per-vehicle values of ground parameter ``name`` (or None)."""
+    if not name:
+        return None
+    names = list(scene_dict["ground"].get("params", {}))
+    key = name.removeprefix("ground.params.")
+    if key not in names:
+        raise ValueError(f"--color-by {name!r}: not a ground parameter (these are: {', '.join(names) or 'none'})")
+    return np.asarray(ground_params)[:, names.index(key)]
+
+
+def render_dir(run_dir, vehicles=None, opts: Options | None = None, color_by: str | None = None) -> dict:
+    """Render a finished run (``trajectory.npz`` with points, ``summary.json``); returns the
+    :meth:`FrameRenderer.finish` summary. ``vehicles``: indices (default [0])."""
+    run_dir = Path(run_dir)
+    opts = opts or Options()
+    with np.load(run_dir / "trajectory.npz") as z:
+        data = {k: z[k] for k in z.files}
+    if "points" not in data:
+        raise ValueError(f"{run_dir / 'trajectory.npz'} has no points: run with --points (or use run --render)")
+    scene = json.loads((run_dir / "summary.json").read_text())["scene"]
+    pts, t = data["points"], data["t"]
+    B = pts.shape[1]
+    vehicles = np.arange(1) if vehicles is None else np.asarray(vehicles, dtype=int)
+    if "body_com" in data:                     # diverged frames: NaN records, not drawn
+        pts = np.where(np.isfinite(data["body_com"])[:, :, None, :].all(-1, keepdims=True), pts, np.nan)
+    frames = np.arange(0, len(t), opts.every)
+    sel = pts[frames][:, vehicles]
+    fin = sel[np.isfinite(sel).all(-1)]
+    region = (fin.min(0), fin.max(0)) if len(fin) else (np.full(3, -1.0), np.full(3, 1.0))
+    topo = Topology.build(int(data.get("n_rim", (pts.shape[2] - 8) // 4)), data.get("springs"))
+    gp = data.get("ground_params", np.zeros((B, 1)))
+    dt = float(t[1] - t[0]) if len(t) > 1 else float(scene["run"]["frame_interval"])
+    fr = FrameRenderer(run_dir, scene, topo, gp, vehicles, pts[0], dt, opts, region=region,
+                       color_values=color_values(color_by, scene, gp), color_label=color_by)
+    from tqdm import tqdm
+
+    for f in tqdm(frames, unit="frame", desc=f"render {run_dir.name}", disable=opts.quiet or None,
+                  file=sys.stderr):
+        fr.frame(pts[f], float(t[f]))
+    return fr.finish()
+
+
+def main(args) -> int:
+    try:
+        opts = options_from_args(args)
+        run_dir = Path(args.dir)
+        if not (run_dir / "trajectory.npz").exists():
+            print(f"error: {run_dir / 'trajectory.npz'} not found", file=sys.stderr)
+            return 2
+        with np.load(run_dir / "trajectory.npz") as z:
+            B = z["body_com"].shape[1]
+        render_dir(run_dir, choose_vehicles(args, B), opts, args.render_color_by)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:          # GGUI forced where it cannot run, a missing video library
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+class LiveRenderer:
+    """What ``run --render`` drives: :meth:`frame` after every frame, :meth:`finish` at the end."""
+
+    def __init__(self, args, sim, out_dir):
+        from ..scene import SceneError
+
+        try:
+            opts = options_from_args(args)
+            vehicles = choose_vehicles(args, sim.n_vehicles)
+            scene = sim.scene.to_dict()
+            gp = sim.batch.ground_params
+            cv = color_values(args.render_color_by, scene, gp)
+        except ValueError as exc:
+            raise SceneError(f"--render: {exc}") from None
+        topo = Topology.build(sim.n_rim, sim.batch.springs())
+        try:
+            self.fr = FrameRenderer(out_dir, scene, topo, gp, vehicles, sim.points(), sim.steps_per_frame * sim.dt,
+                                    opts, color_values=cv, color_label=args.render_color_by)
+        except RuntimeError as exc:      # GGUI forced where it cannot run, no video library
+            raise SceneError(f"--render: {exc}") from None
+        self.stats = None
+
+    def frame(self, records) -> None:
+        index = records.n_frames - 1
+        if not self.fr.due(index):
+            return
+        pts = np.array(records.parts["points"][-1][-1], dtype=float)
+        com = records.parts["body_com"][-1][-1]
+        pts[~np.isfinite(com).all(-1)] = np.nan
+        self.fr.frame(pts, records.t0 + records.dt_frame * index)
+
+    def finish(self) -> dict:
+        if self.stats is None:
+            self.stats = self.fr.finish()
+        return self.stats
+
+
+def live_renderer(args, sim, out_dir) -> LiveRenderer:
+    return LiveRenderer(args, sim, out_dir)
