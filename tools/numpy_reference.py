@@ -33,8 +33,13 @@ Usage::
     scene = tv.load_scene("cosine_wave")
     batch = tv.build_batch(scene, 16, {"ground.params.A": np.linspace(0.3, 0.6, 16)})
     ref = NumpyReference(scene, batch, dtype=np.float64)
-    ref.step(1000)
-    ref.x, ref.v, ref.L, ref.R, ref.omega, ref.body_speed()
+    ref.step(1000)                                     # one "launch" of 1000 steps
+    ref.x, ref.v, ref.L, ref.R, ref.omega, ref.body_speed(), ref.status, ref.contact_stats()
+    out = run_chunked(scene, batch, 1000, processes=2) # the batch halved over 2 processes
+
+The ground force is evaluated on the points with H < 0 only (gathered, then scattered
+back), as the kernel's branch does; the ground expression is printed from its SymPy
+tree by ``taichi_vehicle.ground.expr`` into NumPy code that keeps the array dtype.
 """
 
 from __future__ import annotations
@@ -166,7 +171,7 @@ class NumpyReference:
         self.r0 = comp(batch.rim_offset)                         # (3, B, 4, n)
         self.a_off = comp(batch.axle_offset)                     # (3, B, 8)
         self.axis0 = comp(batch.axle_axis)                       # (3, B, 4)
-        self.L0 = cast(batch.spring_rest)                        # (B, 4, n, 2)
+        self.L0 = cast(np.swapaxes(batch.spring_rest, -1, -2))   # (B, 4, 2, n)
         self.S = cast(batch.spring_stiffness)[:, None, None, None]
         self.D = cast(batch.spring_damping)[:, None, None, None]
         self.inv_mass = cast(1.0 / batch.group_mass)             # (B, 5)
@@ -204,6 +209,7 @@ class NumpyReference:
         self.contact_steps = 0
         self.rim_contacts = 0           # sum over steps of rim points with H < 0
         self.body_contacts = 0
+        self.wheel_contacts = 0         # sum over steps of wheels with >= 1 rim point in contact
         self.vehicle_contacts = 0       # sum over steps of vehicles with >= 1 rim point in contact
         self.first_stick_step = np.full(self.B, -1, dtype=np.int64)
 
@@ -246,6 +252,7 @@ class NumpyReference:
         n = max(self.contact_steps, 1)
         return {"rim_fraction": self.rim_contacts / (n * self.B * 4 * self.n_rim),
                 "body_fraction": self.body_contacts / (n * self.B * 8),
+                "wheels_in_contact": self.wheel_contacts / (n * self.B * 4),
                 "vehicles_in_contact": self.vehicle_contacts / (n * self.B),
                 "steps": self.contact_steps}
 
@@ -311,13 +318,13 @@ class NumpyReference:
         rr = _matvec(Rw, self.r0)                                # (3, B, 4, n)
         p = x[:, :, :4, None] + rr
         u = v[:, :, :4, None] + _cross(omega[:, :, :4, None], rr)
-        # 3. springs: rim point (w, r) to axle ends (w, 0/1); axis -1 = side
-        pa = pb.reshape(3, B, 4, 1, 2)
-        ua = ub.reshape(3, B, 4, 1, 2)
-        d = pa - p[..., None]                                    # (3, B, 4, n, 2)
+        # 3. springs: rim point (w, r) to axle ends (w, side); axes (3, B, wheel, side, rim point)
+        pa = pb.reshape(3, B, 4, 2, 1)
+        ua = ub.reshape(3, B, 4, 2, 1)
+        d = pa - p[:, :, :, None, :]                             # (3, B, 4, 2, n)
         length = np.sqrt(_dot(d, d))
         nv = d / length
-        T = self.S * (length - self.L0) + self.D * _dot(nv, ua - u[..., None])
+        T = self.S * (length - self.L0) + self.D * _dot(nv, ua - u[:, :, :, None, :])
         f = T * nv                                               # force on the rim point
         # 4. ground on every point, rim and body
         P = np.concatenate([p.reshape(3, B, 4 * n), pb], axis=2)  # (3, B, 4n + 8)
@@ -352,16 +359,18 @@ class NumpyReference:
             rim_c = contact[:, :4 * n]
             self.rim_contacts += int(np.count_nonzero(rim_c))
             self.body_contacts += int(np.count_nonzero(contact[:, 4 * n:]))
-            self.vehicle_contacts += int(np.count_nonzero(rim_c.any(axis=1)))
+            wheel_c = rim_c.reshape(B, 4, n).any(axis=2)
+            self.wheel_contacts += int(np.count_nonzero(wheel_c))
+            self.vehicle_contacts += int(np.count_nonzero(wheel_c.any(axis=1)))
             self.contact_steps += 1
-        fp = (f[..., 0] + f[..., 1]) + Fg[:, :, :4 * n].reshape(3, B, 4, n)
+        fp = (f[:, :, :, 0] + f[:, :, :, 1]) + Fg[:, :, :4 * n].reshape(3, B, 4, n)
         fa = Fg[:, :, 4 * n:]                                    # (3, B, 8) ground on the axle points
         # 5.-6. forces and torques on each group: gravity, points, drive
         F = self.grav_force.copy()                               # (3, B, 5)
         F[:, :, :4] += fp.sum(axis=-1)
         Tq = np.zeros_like(F)
         Tq[:, :, :4] = _cross(rr, fp).sum(axis=-1)
-        Fa = -f.sum(axis=-2)                                     # (3, B, 4, 2) spokes on the axle ends
+        Fa = -f.sum(axis=-1)                                     # (3, B, 4, 2) spokes on the axle ends
         axle_world = _matvec(Rb, self.axis0)                     # (3, B, 4)
         if self.all_axle:
             tw = self.torque * axle_world
@@ -409,8 +418,21 @@ class NumpyReference:
 
 
 # ----------------------------------------------------------------------------- multiprocessing
-def _worker(conn, scene, batch, dtype, kwargs):
+def peak_rss_bytes() -> int:
+    """Peak resident memory of this process (VmHWM; ``ru_maxrss`` where /proc is missing).
+    A forked worker's figure includes the pages it shares with its parent."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
     import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def _worker(conn, scene, batch, dtype, kwargs):
     try:
         ref = NumpyReference(scene, batch, dtype=dtype, **kwargs)
         conn.send(("ready", None))
@@ -426,10 +448,10 @@ def _worker(conn, scene, batch, dtype, kwargs):
                 ref.set_state(*arg)
                 conn.send(("ok", None))
             elif cmd == "contacts":
-                conn.send(("ok", (ref.rim_contacts, ref.body_contacts, ref.vehicle_contacts,
-                                  ref.contact_steps)))
+                conn.send(("ok", (ref.rim_contacts, ref.body_contacts, ref.wheel_contacts,
+                                  ref.vehicle_contacts, ref.contact_steps)))
             elif cmd == "rss":
-                conn.send(("ok", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024))
+                conn.send(("ok", peak_rss_bytes()))
             elif cmd == "nbytes":
                 conn.send(("ok", ref.state_nbytes()))
             elif cmd == "close":
