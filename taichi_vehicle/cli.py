@@ -36,6 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, help="output folder (default: runs/<scene name>)")
     p.add_argument("--vehicles", type=int, default=None, help="number of vehicles (replicated)")
     p.add_argument("--points", action="store_true", help="also record every point at every frame")
+    p.add_argument("--lanes", type=int, default=None,
+                   help="vehicles per thread in SIMD lanes (default 4 for f32, 2 for f64; "
+                        "1 is fastest for a single vehicle)")
     p.add_argument("--plot-vehicles", default=None, help="vehicles drawn in speed.png, e.g. 0,5,9")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_common(p)
@@ -115,7 +118,7 @@ def main_run(args) -> int:
     t0 = time.perf_counter()
     scene = prepare(args)
     out = Path(args.out or Path("runs") / Path(scene.source).stem)
-    sim = Simulator(scene)
+    sim = Simulator(scene, lanes=args.lanes)
     sim.compile()
     t_build = time.perf_counter()
     live = None

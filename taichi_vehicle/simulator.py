@@ -41,7 +41,9 @@ class Simulator:
     e.g. ``"ground.params.A"``, ``"vehicle.body_mass"``) to an array of B values.
     Precision follows ``ti.init(default_fp=...)``; the scene's ``run.precision``
     must agree (see :func:`taichi_vehicle.init`). ``lanes`` vehicles share one thread
-    in SIMD lanes (default 8 for float32, 4 for float64).
+    in SIMD lanes (default 4 for float32, 2 for float64, whatever B is; see
+    docs/PERFORMANCE.md). Results are bitwise independent of the batch at a given lane
+    width; float32 results at different widths differ by round-off.
     """
 
     def __init__(self, scene: Scene, n_vehicles: int | None = None, per_vehicle: dict | None = None,
@@ -59,7 +61,12 @@ class Simulator:
         self.n_vehicles = self.batch.n_vehicles
         self.n_rim = self.batch.n_rim
         self.fast = fp == ti.f32       # polynomial sin/cos (~1e-7) in float32 runs
-        self.lanes = Lanes(self.n_vehicles, lanes or (8 if fp == ti.f32 else 4))
+        default_lanes = 4 if fp == ti.f32 else 2
+        # The lane width is fixed by the precision, not by B, so that vehicle i of any batch
+        # is bit for bit the same vehicle run alone (lanes=1 is faster for one vehicle).
+        self.lanes = Lanes(self.n_vehicles, lanes or default_lanes)
+        # at least 16 blocks of 512 loop iterations (see _advance)
+        self._spread = int(min(512, max(1, -(-16 * 512 // self.lanes.n_packs))))
         self.model = Model(self.batch, fp, self.lanes)
         self.state = State(self.batch, fp, self.lanes)
         self.control = Control(self.batch, fp, self.lanes)
@@ -145,66 +152,73 @@ class Simulator:
     def _advance(self, n_frames: ti.i32, substeps: ti.i32, dt: float, step0: ti.i32):
         m, s = self.model, self.state
         fast = ti.static(self.fast)
-        for pk in range(self.lanes.n_packs):
-            # the body's state lives in registers for the whole launch; the wheels'
-            # in State (one load and store per substep, L1-resident)
-            I = (pk, BODY)
-            xb, vb = load_rows(s.x, I, 3), load_rows(s.v, I, 3)
-            Lb, wb, Rb = load_rows(s.L, I, 3), load_rows(s.omega, I, 3), load_rows(s.R, I, 9)
-            vmax2 = m.max_speed[pk] * m.max_speed[pk]
-            q = self._ground_prep(load_rows(m.ground_params, (pk,), self.model.n_params))
-            alive = s.status[pk] == 0
-            div_step = s.diverged_step[pk]
-            zero = vmax2 * 0.0
-            nan = zero + ti.math.nan
-            step = step0
-            for f in range(n_frames):
-                for k in range(substeps):
-                    if alive.any():
-                        # 1. rotate the body (the wheels rotate in _step_wheel)
-                        Rb_new = rotate_group(Rb, wb, dt, fast)
-                        Fb = vec3(zero, zero, -m.gravity[pk] / m.inv_mass[pk, BODY])
-                        Tb = zero3(zero)
-                        # 3. ground on the body's own points (a flipped car lands on them)
-                        for j in range(8):
-                            a = matvec(Rb_new, load_rows(m.axle_offset, (pk, j), 3))
-                            fa = self._ground_force(pk, q, xb + a, vb + cross(wb, a))
-                            Fb += fa
-                            Tb += cross(a, fa)
-                        # 1.-5. each wheel: rotate, spokes, ground, drive, integrate
-                        ok = alive
-                        for w in range(4):
-                            fw, tw, v2 = self._step_wheel(pk, q, w, dt, xb, vb, wb, Rb_new, alive)
-                            Fb += fw
-                            Tb += tw
-                            ok = ok & (v2 < vmax2)          # False for NaN
-                        # 5. integrate the body
-                        xn, vn, ln = integrate_group(xb, vb, Lb, Fb, Tb, m.inv_mass[pk, BODY], dt)
-                        wn = angular_velocity(Rb_new, load_rows(m.inv_inertia, I, 9), ln)
-                        xb, vb = select_rows(alive, xn, xb), select_rows(alive, vn, vb)
-                        Lb, wb = select_rows(alive, ln, Lb), select_rows(alive, wn, wb)
-                        Rb = select_rows(alive, Rb_new, Rb)
-                        # divergence: a non-finite or runaway velocity freezes the vehicle
-                        ok = ok & (dot(vn, vn) < vmax2)
-                        div_step = ti.select(alive & ~ok, step + 1, div_step)
-                        alive = ok
-                    step += 1
-                # end of frame: remove round-off drift of the orientations, record the frame
-                Rb = orthonormalize(Rb)
-                for w in range(4):
-                    store_rows(s.R, (pk, w), orthonormalize(load_rows(s.R, (pk, w), 9)))
-                store_rows(self._rec_com, (f, pk), select_rows(alive, xb, vec3(nan, nan, nan)))
-                store_rows(self._rec_vel, (f, pk), select_rows(alive, vb, vec3(nan, nan, nan)))
-                for w in range(4):
-                    axis = matvec(Rb, load_rows(m.axle_axis, (pk, w), 3))
-                    self._rec_spin[f, pk, w] = ti.select(alive, dot(load_rows(s.omega, (pk, w), 3), axis), nan)
-            store_rows(s.x, I, xb)
-            store_rows(s.v, I, vb)
-            store_rows(s.L, I, Lb)
-            store_rows(s.omega, I, wb)
-            store_rows(s.R, I, Rb)
-            s.status[pk] = ti.select(alive, 0, 1)
-            s.diverged_step[pk] = div_step
+        # Taichi's CPU backend hands a parallel range-for to its threads in blocks of 512
+        # iterations (measured: 512 iterations run on one thread whatever loop_config says).
+        # A pack is a lot of work, so with few packs the loop is spread out: iteration t
+        # steps pack t // spread when t % spread == 0, making at least 16 blocks.
+        spread = ti.static(self._spread)
+        for t in range(self.lanes.n_packs * spread):
+            if t % spread == 0:
+                pk = t // spread
+                # the body's state lives in registers for the whole launch; the wheels'
+                # in State (one load and store per substep, L1-resident)
+                I = (pk, BODY)
+                xb, vb = load_rows(s.x, I, 3), load_rows(s.v, I, 3)
+                Lb, wb, Rb = load_rows(s.L, I, 3), load_rows(s.omega, I, 3), load_rows(s.R, I, 9)
+                vmax2 = m.max_speed[pk] * m.max_speed[pk]
+                q = self._ground_prep(load_rows(m.ground_params, (pk,), self.model.n_params))
+                alive = s.status[pk] == 0
+                div_step = s.diverged_step[pk]
+                zero = vmax2 * 0.0
+                nan = zero + ti.math.nan
+                step = step0
+                for f in range(n_frames):
+                    for k in range(substeps):
+                        if alive.any():
+                            # 1. rotate the body (the wheels rotate in _step_wheel)
+                            Rb_new = rotate_group(Rb, wb, dt, fast)
+                            Fb = vec3(zero, zero, -m.gravity[pk] / m.inv_mass[pk, BODY])
+                            Tb = zero3(zero)
+                            # 3. ground on the body's own points (a flipped car lands on them)
+                            for j in range(8):
+                                a = matvec(Rb_new, load_rows(m.axle_offset, (pk, j), 3))
+                                fa = self._ground_force(pk, q, xb + a, vb + cross(wb, a))
+                                Fb += fa
+                                Tb += cross(a, fa)
+                            # 1.-5. each wheel: rotate, spokes, ground, drive, integrate
+                            ok = alive
+                            for w in range(4):
+                                fw, tw, v2 = self._step_wheel(pk, q, w, dt, xb, vb, wb, Rb_new, alive)
+                                Fb += fw
+                                Tb += tw
+                                ok = ok & (v2 < vmax2)          # False for NaN
+                            # 5. integrate the body
+                            xn, vn, ln = integrate_group(xb, vb, Lb, Fb, Tb, m.inv_mass[pk, BODY], dt)
+                            wn = angular_velocity(Rb_new, load_rows(m.inv_inertia, I, 9), ln)
+                            xb, vb = select_rows(alive, xn, xb), select_rows(alive, vn, vb)
+                            Lb, wb = select_rows(alive, ln, Lb), select_rows(alive, wn, wb)
+                            Rb = select_rows(alive, Rb_new, Rb)
+                            # divergence: a non-finite or runaway velocity freezes the vehicle
+                            ok = ok & (dot(vn, vn) < vmax2)
+                            div_step = ti.select(alive & ~ok, step + 1, div_step)
+                            alive = ok
+                        step += 1
+                    # end of frame: remove round-off drift of the orientations, record the frame
+                    Rb = orthonormalize(Rb)
+                    for w in range(4):
+                        store_rows(s.R, (pk, w), orthonormalize(load_rows(s.R, (pk, w), 9)))
+                    store_rows(self._rec_com, (f, pk), select_rows(alive, xb, vec3(nan, nan, nan)))
+                    store_rows(self._rec_vel, (f, pk), select_rows(alive, vb, vec3(nan, nan, nan)))
+                    for w in range(4):
+                        axis = matvec(Rb, load_rows(m.axle_axis, (pk, w), 3))
+                        self._rec_spin[f, pk, w] = ti.select(alive, dot(load_rows(s.omega, (pk, w), 3), axis), nan)
+                store_rows(s.x, I, xb)
+                store_rows(s.v, I, vb)
+                store_rows(s.L, I, Lb)
+                store_rows(s.omega, I, wb)
+                store_rows(s.R, I, Rb)
+                s.status[pk] = ti.select(alive, 0, 1)
+                s.diverged_step[pk] = div_step
 
     @ti.kernel
     def _write_points(self):
@@ -224,6 +238,8 @@ class Simulator:
         """Compile the kernels now (a launch that advances nothing)."""
         self._advance(0, 1, self.dt, self.step_count)
         self._write_points()
+        for f in (self._rec_com, self._rec_vel, self._rec_spin, self.state.X):
+            f.to_numpy()                      # compiles the copy-out kernels too
 
     @property
     def time(self) -> float:
