@@ -37,6 +37,7 @@ def save_json(path, obj) -> None:
 
 
 def _json_default(o):
+    """JSON for NumPy arrays and scalars, and tuples."""
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, (np.floating, np.integer)):

@@ -362,7 +362,7 @@ def worker_plain(spec: dict) -> dict:
     fp = spec["fp"]
     tv.init(fp=fp, offline_cache_file_path=spec["cache"])
     scene = tv.load_scene("plain_ground", {"run.precision": f"f{fp}"})
-    sim = tv.Simulator(scene, n_vehicles=1)
+    sim = tv.Simulator(scene, n_vehicles=1, lanes=spec.get("lanes"))
     t = time.perf_counter()
     sim.compile()
     ti.sync()
@@ -576,7 +576,7 @@ def print_table(doc: dict, out=sys.stdout) -> None:
             print(f"plain_ground f{p['fp']}: ERROR {p['error'][:200]}", file=out)
             continue
         ok = "meets" if p["median_s"] < 0.1 else "misses"
-        print(f"\nB = 1 target, plain_ground f{p['fp']}: {p['steps']} steps (advance({p['frames']})) in "
+        print(f"\nB = 1 target, plain_ground f{p['fp']} lanes {p.get('lanes', 'default')}: {p['steps']} steps (advance({p['frames']})) in "
               f"{p['median_s']:.3f} s median [{p['min_s']:.3f} - {p['max_s']:.3f}] -> {ok} the 0.1 s target; "
               f"first call after compile() {p['first_call_s']:.3f} s; compile {p['compile_s']:.2f} s",
               file=out, end="")
@@ -849,12 +849,14 @@ def run(args) -> int:
         if "taichi" in impls and not args.no_plain:
             doc["b1_target"] = []
             for fp in (fps[:1] if quick and not args.fp_given else fps):
-                log(f"B = 1 target: plain_ground f{fp}, 100,000 steps")
-                ti_c, gr_c = caches(f"plain-f{fp}")
-                r = run_worker({"kind": "plain", "fp": fp, "cache": ti_c, "repeats": max(3, repeats)},
-                               {"TAICHI_VEHICLE_CACHE": gr_c})
-                r["fp"] = fp
-                doc["b1_target"].append(r)
+                for lanes in (None, 1):          # the default lane width, and no lanes
+                    log(f"B = 1 target: plain_ground f{fp}, 100,000 steps, lanes {lanes or 'default'}")
+                    ti_c, gr_c = caches(f"plain-f{fp}-l{lanes}")
+                    r = run_worker({"kind": "plain", "fp": fp, "cache": ti_c, "lanes": lanes,
+                                    "repeats": max(3, repeats)}, {"TAICHI_VEHICLE_CACHE": gr_c})
+                    r["fp"] = fp
+                    r["lanes"] = lanes or "default"
+                    doc["b1_target"].append(r)
         if not args.no_cli:
             log("CLI start-up")
             doc["cli_start"] = cli_start(1 if quick else 3, log, persistent)

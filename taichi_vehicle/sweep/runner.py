@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import atomic_path, save_json, save_npz
+from ..io import _json_default, atomic_path, save_json, save_npz
 from ..scene import Scene, validate
 from .spec import Points, SweepError, SweepSpec, scene_raw, scene_with
 
@@ -151,16 +151,6 @@ class Plan:
                 "fp": sc["run.precision"][1:], "batch": chunk.batch, "index": chunk.index,
                 "rows": chunk.rows, "per_vehicle": self.per_vehicle(chunk),
                 "cross_x": None if self.cross_x is None else self.cross_x[chunk.rows]}
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, tuple):
-        return list(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def make_plan(scene: Scene, spec: SweepSpec, arch: str = "cpu") -> Plan:
