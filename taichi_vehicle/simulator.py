@@ -72,6 +72,7 @@ class Simulator:
         self.control = Control(self.batch, fp, self.lanes)
         g = ground_module(scene.ground_expr, fast_trig=self.fast)
         self._ground_prep, self._ground_H, self._ground_H_grad = g.ground_prep, g.ground_H, g.ground_H_grad
+        self._branch_free = g.CHEAP_GRADIENT
         self.dt = float(scene["run.dt"])
         self.steps_per_frame = scene.steps_per_frame
         self.step_count = 0
@@ -88,18 +89,31 @@ class Simulator:
     @ti.func
     def _ground_force(self, pk, q, p, u):
         """Ground force on points ``p`` moving with ``u`` (zero in lanes above the ground);
-        ``q`` holds the ground's parameter-only subexpressions of the pack."""
+        ``q`` holds the ground's parameter-only subexpressions of the pack.
+
+        Where the gradient is cheap (no transcendental function in it: plane, slope,
+        parabola, cone) the contact force is computed in every lane and masked, with no
+        branch: the branch mispredicts often enough to cost more (plane: 2.1 against 2.9 M
+        vehicle-steps/s). Otherwise it is computed only when some lane is in contact."""
         m = self.model
         x, y, z = row(p, 0), row(p, 1), row(p, 2)
         H = self._ground_H(x, y, z, q)
         f = zero3(H)
         inside = H < 0.0
-        if inside.any():
-            H2, gx, gy, gz = self._ground_H_grad(x, y, z, q)
-            fc = contact_force(u, H2, gx, gy, gz, m.ground_stiffness[pk], m.ground_friction[pk],
-                               m.ground_damping[pk], m.ground_friction_reg[pk])
-            f = select_rows(inside, fc, f)
+        if ti.static(self._branch_free):
+            f = self._contact(pk, q, x, y, z, u, inside, f)
+        else:
+            if inside.any():
+                f = self._contact(pk, q, x, y, z, u, inside, f)
         return f
+
+    @ti.func
+    def _contact(self, pk, q, x, y, z, u, inside, f):
+        m = self.model
+        H, gx, gy, gz = self._ground_H_grad(x, y, z, q)
+        fc = contact_force(u, H, gx, gy, gz, m.ground_stiffness[pk], m.ground_friction[pk],
+                           m.ground_damping[pk], m.ground_friction_reg[pk])
+        return select_rows(inside, fc, f)
 
     @ti.func
     def _step_wheel(self, pk, q, w, dt, xb, vb, wb, Rb, alive):

@@ -268,11 +268,15 @@ def taichi_source(g: GroundExpr, fast_trig: bool = False) -> str:
                              for ln in lines]
         point_h, point_hg = fix(point_h), fix(point_hg)
     n_p = max(1, len(g.param_names))
+    # no transcendental function in H or its gradient: cheap enough to evaluate everywhere
+    cheap = not any(isinstance(f, sp.Function) and type(f).__name__ not in ("Abs", "sign")
+                    for e in (H, *grad) for f in sp.preorder_traversal(e))
     out = [
         f'"""Generated from H = {g.source!r}; parameters {list(g.param_names)}'
         f'{"; fast trig" if fast_trig else ""}. Do not edit."""',
         "import taichi as ti", "",
-        "from taichi_vehicle.lanes import fast_cos, fast_sin, row", "", "",
+        "from taichi_vehicle.lanes import fast_cos, fast_sin, row", "",
+        f"CHEAP_GRADIENT = {cheap}", "", "",
         "@ti.func", "def _sign(v):", "    return ti.select(v > 0, v * 0.0 + 1.0, ti.select(v < 0, v * 0.0 - 1.0, v * 0.0))", "", "",
         "@ti.func", "def _atan(v):", "    return ti.atan2(v, v * 0.0 + 1.0)", "", "",
         "@ti.func", "def _sinh(v):", "    return 0.5 * (ti.exp(v) - ti.exp(-v))", "", "",
