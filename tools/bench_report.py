@@ -1,0 +1,126 @@
+"""Write the *Results* section of docs/PERFORMANCE.md from a tools/bench.py JSON file.
+
+    python tools/bench_report.py docs/bench.json [--doc docs/PERFORMANCE.md] [--note TEXT]
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _f(x):
+    return f"{x:.3g}" if x is not None else "-"
+
+
+def results_markdown(d: dict, note: str = "") -> str:
+    R, m, pk, cl, w = d["results"], d["machine"], d["peak"], d["cli_start"], d["workload"]
+    rows = {}
+    for r in R:
+        rows.setdefault((r["impl"], r["fp"]), {})[r["B"]] = r
+    thr = ["| impl | fp | B = 1 | 16 | 256 | 4,096 | 65,536 |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for (impl, fp), bs in rows.items():
+        cells = [f"{bs[B]['vehicle_steps_per_s']:.3g} [{bs[B]['min']:.3g} - {bs[B]['max']:.3g}]"
+                 if B in bs and bs[B].get("vehicle_steps_per_s") else "skipped"
+                 for B in (1, 16, 256, 4096, 65536)]
+        thr.append(f"| {impl} | f{fp} | " + " | ".join(cells) + " |")
+    per = ["| impl | fp | B | sim-s/s | build cold/warm s | compile cold/warm s | peak RSS MB | state B/vehicle | x NumPy 1p | x NumPy 2p | % of peak |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in R:
+        if not r.get("vehicle_steps_per_s"):
+            continue
+        b = f"{r['build_s_cold']:.2f} / {r['build_s_warm']:.2f}" if r.get("build_s_cold") is not None else "-"
+        c = f"{r['compile_s_cold']:.2f} / {r['compile_s_warm']:.2f}" if r.get("compile_s_cold") is not None else "-"
+        share = r.get("share_of_peak") or 0.0
+        per.append(f"| {r['impl']} | f{r['fp']} | {r['B']} | {r['sim_seconds_per_s']:.3g} | {b} | {c} | "
+                   f"{r['peak_rss_mb']:.0f} | {r['state_bytes_per_vehicle']:.0f} | "
+                   f"{_f(r.get('speedup_vs_numpy_1p'))} | {_f(r.get('speedup_vs_numpy_2p'))} | "
+                   f"{100 * share if share < 1 else share:.2f} |")
+    b1 = {(p["fp"], str(p.get("lanes", "default"))): p for p in d.get("b1_target", [])}
+
+    def b1s(fp, lanes, key="median_s"):
+        p = b1.get((fp, lanes))
+        if not p:
+            return "-"
+        if key == "first_call_s":
+            return f"{p[key]:.3f} s"
+        return f"{p['median_s']:.3f} s [{p['min_s']:.3f} - {p['max_s']:.3f}]"
+
+    t32 = rows[("taichi", 32)]
+    return f"""## Results
+
+Measured with `python tools/bench.py --json docs/bench.json --plot docs/img/bench.png`
+({d['total_wall_s']:.0f} s wall) on this project's development machine: {m['cpu']}, {m['cores']} cores,
+{m['memory_gib']:.0f} GiB, no GPU, Python {m['python']}, NumPy {m['numpy']}, Taichi {m['taichi']}; load
+average {m['load_average_at_start'][0]:.2f} at the start. Raw figures: [`bench.json`](bench.json).
+Taichi runs with its default lane width (4 vehicles per thread in float32, 2 in float64).
+{note}
+
+### Workload figures
+
+| workload figure | value |
+| --- | --- |
+| rim points in contact (mean over the window) | {100 * w['rim_contact_fraction']:.1f} % |
+| wheels touching the ground | {100 * w['wheels_in_contact']:.0f} % |
+| vehicles with a wheel on the ground | {100 * w['vehicles_with_rim_contact']:.0f} % |
+| contact points per vehicle-step | {w['contacts_per_vehicle_step']:.2f} |
+| mean body speed | {w['mean_body_speed']:.2f} m/s |
+| flops per vehicle-step, this workload | {d['flops']['per_vehicle_step']:.0f} |
+| GEMM peak, GFLOP/s, f32 / f64 (median [min - max]) | {pk['float32']['gflops']:.0f} [{pk['float32']['min']:.0f} - {pk['float32']['max']:.0f}] / {pk['float64']['gflops']:.0f} [{pk['float64']['min']:.0f} - {pk['float64']['max']:.0f}] |
+
+### Throughput
+
+vehicle-steps/s, median [min - max] of the repeats:
+
+{chr(10).join(thr)}
+
+![throughput against B](img/bench.png)
+
+### Per point
+
+{chr(10).join(per)}
+
+### B = 1 target and start-up
+
+| plain_ground, 100,000 steps, `advance(250)` after `compile()` (target < 0.1 s) | f32 | f64 |
+| --- | --- | --- |
+| default lanes (4 / 2: one vehicle and 3 / 1 padding lanes) | {b1s(32, 'default')} | {b1s(64, 'default')} |
+| `lanes=1` (`--lanes 1`) | {b1s(32, '1')} | {b1s(64, '1')} |
+| the first `advance(250)` after `compile()`, `lanes=1` | {b1s(32, '1', 'first_call_s')} | {b1s(64, '1', 'first_call_s')} |
+
+| CLI `run plain_ground --set run.duration=0.02` | median [min - max] |
+| --- | --- |
+| cold (empty caches), target < 5 s | {cl['cold']['median']:.2f} s [{cl['cold']['min']:.2f} - {cl['cold']['max']:.2f}] |
+| warm, target < 2 s | {cl['warm']['median']:.2f} s [{cl['warm']['min']:.2f} - {cl['warm']['max']:.2f}] |
+
+### Against the targets
+
+| target | reached |
+| --- | --- |
+| B = 4,096, f32: >= 2.5 M vehicle-steps/s | {t32[4096]['vehicle_steps_per_s'] / 1e6:.2f} M median ({t32[4096]['min'] / 1e6:.2f} - {t32[4096]['max'] / 1e6:.2f}) |
+| B = 4,096, f32: >= 6 x NumPy on 2 processes | {t32[4096]['speedup_vs_numpy_2p']:.1f} x |
+| B = 65,536 >= 80 % of the B = 4,096 rate | {100 * t32[65536]['vehicle_steps_per_s'] / t32[4096]['vehicle_steps_per_s']:.0f} %; state per vehicle {t32[4096]['state_bytes_per_vehicle']:.0f} bytes at both |
+| B = 1 plain-ground scene < 0.1 s | {b1.get((32, '1'), {}).get('median_s', float('nan')):.3f} s (f32, `lanes=1`) |
+| CLI cold start < 5 s, warm < 2 s | {cl['cold']['median']:.1f} s / {cl['warm']['median']:.1f} s |
+
+"""
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("json")
+    ap.add_argument("--doc", default=str(ROOT / "docs" / "PERFORMANCE.md"))
+    ap.add_argument("--note", default="")
+    a = ap.parse_args(argv)
+    d = json.loads(Path(a.json).read_text())
+    doc = Path(a.doc)
+    s = doc.read_text()
+    i, j = s.index("## Results"), s.index("## What limits")
+    doc.write_text(s[:i] + results_markdown(d, a.note) + s[j:])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
