@@ -45,21 +45,19 @@ def test_momentum_and_angular_momentum_conserved_in_free_flight():
     assert not np.allclose(st["R"][0, 0], st["R"][0, 4], atol=0.1)
 
 
-def test_energy_bounded_without_damping_and_decreasing_with_it():
-    sim = _free_flight(vehicle__spring_damping=0.0)
+def _energy_history(damping, chunks=20, steps=1000):
+    sim = _free_flight(vehicle__spring_damping=damping)
     e = [energy(sim, gravity=False)[0]]
-    for _ in range(20):
-        sim.step(1000)
+    for _ in range(chunks):
+        sim.step(steps)
         e.append(energy(sim, gravity=False)[0])
-    e = np.array(e)
-    assert np.abs(e - e[0]).max() < 2e-3 * e[0]
+    return np.array(e)
 
-    sim = _free_flight(vehicle__spring_damping=2.0)
-    d = [energy(sim, gravity=False)[0]]
-    for _ in range(20):
-        sim.step(1000)
-        d.append(energy(sim, gravity=False)[0])
-    d = np.array(d)
+
+def test_energy_bounded_without_damping_and_decreasing_with_it():
+    e = _energy_history(0.0)
+    assert np.abs(e - e[0]).max() < 2e-3 * e[0]
+    d = _energy_history(2.0)
     assert d[-1] < 0.97 * d[0]
     assert np.all(np.diff(d) < 1e-6 * d[0])          # never gains energy beyond round-off
 
