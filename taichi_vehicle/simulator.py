@@ -72,7 +72,9 @@ class Simulator:
         self.control = Control(self.batch, fp, self.lanes)
         g = ground_module(scene.ground_expr, fast_trig=self.fast)
         self._ground_prep, self._ground_H, self._ground_H_grad = g.ground_prep, g.ground_H, g.ground_H_grad
-        self._branch_free = g.CHEAP_GRADIENT
+        # (one vehicle per thread predicts the branch well: there it is faster, 0.10 against
+        # 0.13 s for the plain-ground scene)
+        self._branch_free = g.CHEAP_GRADIENT and self.lanes.L > 1
         self.dt = float(scene["run.dt"])
         self.steps_per_frame = scene.steps_per_frame
         self.step_count = 0
@@ -92,9 +94,10 @@ class Simulator:
         ``q`` holds the ground's parameter-only subexpressions of the pack.
 
         Where the gradient is cheap (no transcendental function in it: plane, slope,
-        parabola, cone) the contact force is computed in every lane and masked, with no
-        branch: the branch mispredicts often enough to cost more (plane: 2.1 against 2.9 M
-        vehicle-steps/s). Otherwise it is computed only when some lane is in contact."""
+        parabola, cone) and there are several lanes, the contact force is computed in every
+        lane and masked, with no branch: the branch mispredicts often enough to cost more
+        (plane: 2.1 against 2.9 M vehicle-steps/s). Otherwise it is computed only when some
+        lane is in contact."""
         m = self.model
         x, y, z = row(p, 0), row(p, 1), row(p, 2)
         H = self._ground_H(x, y, z, q)

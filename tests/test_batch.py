@@ -57,3 +57,16 @@ def test_a_diverging_vehicle_is_frozen_and_the_others_go_on():
     assert np.isnan(a["body_com"][-1, 1]).all()
     assert np.isfinite(a["body_com"][:, [0, 2]]).all()
     assert np.array_equal(a["body_com"][:, 0], a["body_com"][:, 2])
+
+
+@pytest.mark.parametrize("name, atol", [("cosine_wave", 0.0), ("plain_ground", 1e-12)])
+def test_lane_widths_agree_in_f64(name, atol):
+    # One vehicle per thread and two in SIMD lanes. On the cosine both branch on contact: the
+    # same arithmetic, the same bits. On the plane the lanes compute the contact branch-free
+    # and the compiler contracts a few operations differently: equal to round-off (1 ulp seen).
+    sc = scene(name, run__duration=0.3)
+    spins = np.array([3.0, 7.0, 11.0])
+    a = [tv.Simulator(sc, n_vehicles=3, per_vehicle={"initial.wheel_spin": spins}, lanes=L).run()
+         .as_arrays()["body_com"] for L in (1, 2)]
+    assert np.allclose(a[0], a[1], rtol=0, atol=atol)
+    assert np.ptp(a[0][-1, :, 0]) > 0.05
