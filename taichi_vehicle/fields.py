@@ -45,7 +45,10 @@ class Lanes:
     def get(self, f, lead: int = 0) -> np.ndarray:
         """Values of lane field f as ``(*lead_dims, n_vehicles, *trail)``; ``lead`` counts the
         field's leading non-vehicle axes (e.g. the frame axis of a record buffer)."""
-        a = f.to_numpy()                                   # (*lead, n_packs, *trail, L)
+        return self.unpack(f.to_numpy(), lead)
+
+    def unpack(self, a: np.ndarray, lead: int = 0) -> np.ndarray:
+        """``(*lead, n_packs, *trail, L)`` lane-packed values -> ``(*lead, n_vehicles, *trail)``."""
         a = np.moveaxis(a, -1, lead + 1)                   # (*lead, n_packs, L, *trail)
         shape = a.shape[:lead] + (self.n_packs * self.L,) + a.shape[lead + 2:]
         return a.reshape(shape)[(slice(None),) * lead + (slice(0, self.n_vehicles),)]

@@ -250,13 +250,33 @@ class Simulator:
                                                        load_rows(m.axle_offset, (pk, j), 3))
             store_rows(s.X, (pk, 4 * self.n_rim + j), X)
 
+    @ti.kernel
+    def _copy_records(self, k: ti.i32, com: ti.types.ndarray(), vel: ti.types.ndarray(),
+                      spin: ti.types.ndarray()):
+        """The first k frames of the record buffers into (k, n_packs, 3|4, L) arrays."""
+        for f, pk in ti.ndrange(k, self.lanes.n_packs):
+            for c, j in ti.static(ti.ndrange(3, self.lanes.L)):
+                com[f, pk, c, j] = self._rec_com[f, pk, c][j]
+                vel[f, pk, c, j] = self._rec_vel[f, pk, c][j]
+            for c, j in ti.static(ti.ndrange(4, self.lanes.L)):
+                spin[f, pk, c, j] = self._rec_spin[f, pk, c][j]
+
+    def _copy_out(self, k: int) -> dict:
+        """Records of the last launch's k frames, batch axis second: (k, B, ...)."""
+        P, L = self.lanes.n_packs, self.lanes.L
+        dt = np.float32 if self.dtype == ti.f32 else np.float64
+        com, vel, spin = (np.empty((k, P, n, L), dtype=dt) for n in (3, 3, 4))
+        self._copy_records(k, com, vel, spin)
+        un = self.lanes.unpack
+        return {"body_com": un(com, 1), "body_vel": un(vel, 1), "wheel_spin": un(spin, 1)}
+
     # ------------------------------------------------------------------ host API
     def compile(self) -> None:
         """Compile the kernels now (a launch that advances nothing)."""
         self._advance(0, 1, self.dt, self.step_count)
         self._write_points()
-        for f in (self._rec_com, self._rec_vel, self._rec_spin, self.state.X):
-            f.to_numpy()                      # compiles the copy-out kernels too
+        self._copy_out(1)                     # compiles the copy-out kernels too
+        self.state.X.to_numpy()
 
     @property
     def time(self) -> float:
@@ -275,10 +295,9 @@ class Simulator:
             k = min(self.max_chunk, n_frames - done)
             self._advance(k, substeps, self.dt, self.step_count)
             self.step_count += k * substeps
-            get = self.lanes.get
-            out["body_com"].append(get(self._rec_com, lead=1)[:k])
-            out["body_vel"].append(get(self._rec_vel, lead=1)[:k])
-            out["wheel_spin"].append(get(self._rec_spin, lead=1)[:k])
+            recs = self._copy_out(k)
+            for key, arr in recs.items():
+                out[key].append(arr)
             done += k
         B = self.n_vehicles
         empty = {"body_com": (0, B, 3), "body_vel": (0, B, 3), "wheel_spin": (0, B, 4)}
