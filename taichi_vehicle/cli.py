@@ -130,9 +130,12 @@ def main_run(args) -> int:
                desc=Path(scene.source).stem)
     interrupted = False
     render_s = 0.0
+    first_frames_at = None
 
     def on_frames(r, k):
-        nonlocal render_s
+        nonlocal render_s, first_frames_at
+        if first_frames_at is None:
+            first_frames_at = time.time()    # the start-up benchmark's end point
         bar.update(k)
         if live is not None:
             t = time.perf_counter()
@@ -156,7 +159,8 @@ def main_run(args) -> int:
         live.finish()
         render_s += time.perf_counter() - t
     timings = {"setup_and_compile": t_build - t0, "physics": physics_s, "render": render_s,
-               "wall": time.perf_counter() - t0}
+               "wall": time.perf_counter() - t0,
+               "first_frames_done_unix": first_frames_at}   # time.time() after the first chunk
     plot = [int(v) for v in args.plot_vehicles.split(",")] if args.plot_vehicles else None
     summary = write_outputs(out, scene, sim, rec, timings, plot)
     if interrupted:

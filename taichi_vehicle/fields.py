@@ -8,7 +8,6 @@ vehicle). That layout is private: ``get``/``put`` and the methods below always
 hand out and take ``(n_vehicles, *T)`` NumPy arrays.
 """
 
-from __future__ import annotations
 
 import numpy as np
 import taichi as ti
@@ -16,6 +15,19 @@ import taichi as ti
 from .builder import Batch
 
 _NP = {ti.f32: np.float32, ti.f64: np.float64, ti.i32: np.int32}
+
+
+@ti.kernel
+def _put_all(fields: ti.template(), offsets: ti.template(), L: ti.template(), flat: ti.types.ndarray()):
+    """fields[k][I][l] = flat[offsets[k] + (linear index of I) * L + l] for every field."""
+    for k in ti.static(range(len(fields))):
+        f = ti.static(fields[k])
+        for I in ti.grouped(f):
+            lin = 0
+            for d in ti.static(range(len(f.shape))):
+                lin = lin * f.shape[d] + I[d]
+            for j in ti.static(range(L)):
+                f[I][j] = ti.cast(flat[offsets[k] + lin * L + j], f.dtype)
 
 
 @ti.data_oriented
@@ -32,15 +44,32 @@ class Lanes:
         f.trail = tuple(trail)
         return f
 
-    def put(self, f, arr) -> None:
-        """Copy ``(n_vehicles, *trail)`` values (or a broadcastable array) into lane field f."""
+    def pack(self, f, arr) -> np.ndarray:
+        """``(n_vehicles, *trail)`` values (or a broadcastable array) in lane field f's
+        layout, ``(n_packs, *trail, L)``."""
         B, L = self.n_vehicles, self.L
         a = np.broadcast_to(np.asarray(arr), (B, *f.trail))
         pad = self.n_packs * L - B
         if pad:
             a = np.concatenate([a, np.repeat(a[-1:], pad, axis=0)])
-        a = a.reshape(self.n_packs, L, *f.trail)
-        f.from_numpy(np.ascontiguousarray(np.moveaxis(a, 1, -1), dtype=_NP[f.dtype]))
+        return np.moveaxis(a.reshape(self.n_packs, L, *f.trail), 1, -1)
+
+    def put(self, f, arr) -> None:
+        """Copy ``(n_vehicles, *trail)`` values (or a broadcastable array) into lane field f."""
+        f.from_numpy(np.ascontiguousarray(self.pack(f, arr), dtype=_NP[f.dtype]))
+
+    def put_many(self, pairs) -> None:
+        """:meth:`put` for several ``(field, values)`` pairs in one kernel launch (Taichi
+        compiles a copy kernel per field for ``from_numpy``: 26 of them cost ~0.4 s at
+        every start). Values travel as float64, exact for the i32 fields too."""
+        fields, chunks, offsets, off = [], [], [], 0
+        for f, arr in pairs:
+            packed = np.asarray(self.pack(f, arr), dtype=np.float64).ravel()
+            fields.append(f)
+            chunks.append(packed)
+            offsets.append(off)
+            off += packed.size
+        _put_all(tuple(fields), tuple(offsets), self.L, np.concatenate(chunks))
 
     def get(self, f, lead: int = 0) -> np.ndarray:
         """Values of lane field f as ``(*lead_dims, n_vehicles, *trail)``; ``lead`` counts the
@@ -97,18 +126,17 @@ class Model:
 
     def load(self, b: Batch) -> None:
         """Copy a :class:`Batch`'s parameters into the fields."""
-        put = self.lanes.put
-        put(self.rim_offset, b.rim_offset)
-        put(self.rim_mass, b.rim_mass)
-        put(self.axle_offset, b.axle_offset)
-        put(self.axle_mass, b.axle_mass)
-        put(self.axle_axis, b.axle_axis)
-        put(self.spring_rest, b.spring_rest)
-        put(self.inv_mass, 1.0 / b.group_mass)
-        put(self.inv_inertia, np.linalg.inv(b.group_inertia).reshape(b.n_vehicles, 5, 9))
-        put(self.ground_params, b.ground_params)
-        for k in self.SCALARS:
-            put(getattr(self, k), getattr(b, k))
+        self.lanes.put_many([
+            (self.rim_offset, b.rim_offset),
+            (self.rim_mass, b.rim_mass),
+            (self.axle_offset, b.axle_offset),
+            (self.axle_mass, b.axle_mass),
+            (self.axle_axis, b.axle_axis),
+            (self.spring_rest, b.spring_rest),
+            (self.inv_mass, 1.0 / b.group_mass),
+            (self.inv_inertia, np.linalg.inv(b.group_inertia).reshape(b.n_vehicles, 5, 9)),
+            (self.ground_params, b.ground_params),
+            *[(getattr(self, k), getattr(b, k)) for k in self.SCALARS]])
 
     def set(self, name: str, values) -> None:
         """Set one per-vehicle parameter, e.g. ``set("ground_friction", mu)``, from B values
@@ -149,15 +177,16 @@ class State:
 
     def load(self, b: Batch) -> None:
         """Set the state to a :class:`Batch`'s initial state."""
-        put, B = self.lanes.put, b.n_vehicles
-        put(self.x, b.x)
-        put(self.v, b.v)
-        put(self.L, b.L)
-        put(self.R, b.R.reshape(B, 5, 9))
+        B = b.n_vehicles
         inv_I = np.linalg.inv(b.group_inertia)
-        put(self.omega, np.einsum("bgij,bgjk,bglk,bgl->bgi", b.R, inv_I, b.R, b.L))
-        put(self.status, 0)
-        put(self.diverged_step, -1)
+        self.lanes.put_many([
+            (self.x, b.x),
+            (self.v, b.v),
+            (self.L, b.L),
+            (self.R, b.R.reshape(B, 5, 9)),
+            (self.omega, np.einsum("bgij,bgjk,bglk,bgl->bgi", b.R, inv_I, b.R, b.L)),
+            (self.status, 0),
+            (self.diverged_step, -1)])
 
     def to_numpy(self) -> dict:
         """Group state as NumPy arrays, batch axis first."""
@@ -187,8 +216,8 @@ class Control:
 
     def load(self, batch: Batch) -> None:
         """Set the controls to a :class:`Batch`'s values."""
-        self.lanes.put(self.wheel_torque, batch.wheel_torque)
-        self.lanes.put(self.drive_mode, batch.drive_mode)
+        self.lanes.put_many([(self.wheel_torque, batch.wheel_torque),
+                             (self.drive_mode, batch.drive_mode)])
 
     def set_wheel_torque(self, torque) -> None:
         """Set the drive torque: one value, (B,) per vehicle or (B, 4) per wheel."""

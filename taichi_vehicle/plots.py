@@ -12,6 +12,16 @@ def _plt():
     return plt
 
 
+def _figure(**kwargs):
+    """A figure on the Agg canvas without pyplot (whose import costs ~0.2 s more and
+    keeps global state); close with nothing: it is freed with its last reference."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
+
+
 def choose_vehicles(n: int, most: int = 8) -> np.ndarray:
     """Indices of at most ``most`` vehicles spread over a batch of ``n``."""
     return np.unique(np.linspace(0, n - 1, min(n, most)).round().astype(int))
@@ -24,10 +34,10 @@ def speed_plot(path, speed: np.ndarray, title: str = "", vehicles=None, frame_in
     """
     from .io import atomic_path
 
-    plt = _plt()
     F, B = speed.shape
     idx = choose_vehicles(B) if vehicles is None else np.asarray(vehicles)
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+    fig = _figure(figsize=(7, 4), dpi=110)
+    ax = fig.subplots()
     for i in idx:
         ax.plot(np.arange(F), speed[:, i], lw=1, label=f"vehicle {i}" if len(idx) > 1 else None)
     ax.set_xlabel("frame" + (f" ({frame_interval:g} s each)" if frame_interval else ""))
@@ -39,4 +49,3 @@ def speed_plot(path, speed: np.ndarray, title: str = "", vehicles=None, frame_in
     fig.tight_layout()
     with atomic_path(path, ".png") as tmp:
         fig.savefig(tmp, format="png")
-    plt.close(fig)

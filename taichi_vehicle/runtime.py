@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import taichi as ti
 
+from . import _frontend_cache
+
 ARCHS = {"cpu": "cpu", "cuda": "cuda", "vulkan": "vulkan"}
 
 
@@ -18,4 +20,5 @@ def init(arch: str = "cpu", fp: int | str = 64, **kwargs) -> None:
     # Taichi's own "advanced" IR optimisation takes ~10x longer on the fused lane kernel
     # for no measurable speed-up (LLVM still optimises): off by default.
     kwargs.setdefault("advanced_optimization", False)
+    _frontend_cache.apply()          # faster kernel compiles; see its docstring
     ti.init(arch=getattr(ti, ARCHS[arch]), default_fp=ti.f32 if fp == "32" else ti.f64, **kwargs)

@@ -483,46 +483,56 @@ def _stats(reps: list[float]) -> dict:
 
 
 def cli_start(repeats: int, log, persistent: Path | None = None) -> dict:
-    """Wall time of ``python -m taichi_vehicle run plain_ground --set run.duration=0.02``
-    (import, init, build, compile, one frame of 400 steps, outputs) with an empty
-    Taichi offline cache and ground-module cache (cold) and with both warm.
+    """Start-up of ``python -m taichi_vehicle run plain_ground --set run.duration=0.02``
+    with an empty Taichi offline cache and ground-module cache (cold) and with both warm.
+
+    ``cold_s``/``warm_s``: from launching the process to the end of its first frame of
+    400 steps (Python start, imports, init, scene, build, compile, first step), the
+    process's ``time.time()`` at that point (``summary.json``, ``timings.
+    first_frames_done_unix``) minus the parent's just before the launch.
+    ``*_whole_s``: the whole command, writing its outputs (trajectory, summary, the
+    speed plot with matplotlib's import) and exiting included.
     With ``persistent`` (``--quick``), only runs on the caches there (warm from the
     second benchmark run on)."""
     def once(ti_cache, gr_cache, out):
         env = {**os.environ, "TI_OFFLINE_CACHE_FILE_PATH": ti_cache, "TAICHI_VEHICLE_CACHE": gr_cache}
         cmd = [sys.executable, "-m", "taichi_vehicle", "run", "plain_ground", "--set", "run.duration=0.02",
                "--quiet", "--out", out]
+        t_unix = time.time()
         t = time.perf_counter()
         p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(ROOT), timeout=600)
         el = time.perf_counter() - t
         if p.returncode != 0:
             raise RuntimeError(f"CLI run failed ({p.returncode}): {p.stderr[-1000:]}")
-        return el
+        done = json.loads((Path(out) / "summary.json").read_text())["timings_s"]["first_frames_done_unix"]
+        return done - t_unix, el
 
     res = {"command": "python -m taichi_vehicle run plain_ground --set run.duration=0.02 --quiet --out TMP",
-           "cold_s": [], "warm_s": []}
+           "cold_s": [], "warm_s": [], "cold_whole_s": [], "warm_whole_s": []}
+
+    def add(kind, pair, what):
+        res[f"{kind}_s"].append(pair[0])
+        res[f"{kind}_whole_s"].append(pair[1])
+        log(f"  CLI {what}: first frame after {pair[0]:.2f} s, whole command {pair[1]:.2f} s")
     if persistent is not None:
         with tempfile.TemporaryDirectory(prefix="tvbench-cli-") as tmp:
             for i in range(repeats):
-                res["warm_s"].append(once(str(persistent / "ticache"), str(persistent / "grcache"),
-                                          str(Path(tmp) / f"out{i}")))
-                log(f"  CLI start on the persistent caches {i + 1}/{repeats}: {res['warm_s'][-1]:.2f} s")
-        res["cold"] = None
-        res["warm"] = _stats(res["warm_s"])
+                add("warm", once(str(persistent / "ticache"), str(persistent / "grcache"),
+                                 str(Path(tmp) / f"out{i}")), f"start on the persistent caches {i + 1}/{repeats}")
+        res["cold"] = res["cold_whole"] = None
+        res["warm"], res["warm_whole"] = _stats(res["warm_s"]), _stats(res["warm_whole_s"])
         res["caches"] = f"persistent ({persistent}): warm unless the kernels changed since the last run"
         return res
     with tempfile.TemporaryDirectory(prefix="tvbench-cli-") as tmp:
         for i in range(repeats):
             d = Path(tmp) / f"cold{i}"
-            res["cold_s"].append(once(str(d / "ti"), str(d / "gr"), str(d / "out")))
+            add("cold", once(str(d / "ti"), str(d / "gr"), str(d / "out")), f"cold start {i + 1}/{repeats}")
             res["cache_bytes"] = sum(f.stat().st_size for f in (d / "ti").rglob("*") if f.is_file())
-            log(f"  CLI cold start {i + 1}/{repeats}: {res['cold_s'][-1]:.2f} s")
         # the last cold run filled its caches: warm runs reuse them
         for i in range(repeats):
-            res["warm_s"].append(once(str(d / "ti"), str(d / "gr"), str(d / f"out{i}")))
-            log(f"  CLI warm start {i + 1}/{repeats}: {res['warm_s'][-1]:.2f} s")
-    res["cold"] = _stats(res["cold_s"])
-    res["warm"] = _stats(res["warm_s"])
+            add("warm", once(str(d / "ti"), str(d / "gr"), str(d / f"out{i}")), f"warm start {i + 1}/{repeats}")
+    for k in ("cold", "warm", "cold_whole", "warm_whole"):
+        res[k] = _stats(res[f"{k}_s"])
     return res
 
 
@@ -583,11 +593,12 @@ def print_table(doc: dict, out=sys.stdout) -> None:
     print(file=out)
     c = doc.get("cli_start")
     if c:
-        cold = (f"cold {c['cold']['median']:.2f} s [{c['cold']['min']:.2f} - {c['cold']['max']:.2f}], "
-                if c.get("cold") else "cold not measured (--quick), ")
-        print(f"CLI start ({c['command']}): {cold}warm {c['warm']['median']:.2f} s "
-              f"[{c['warm']['min']:.2f} - {c['warm']['max']:.2f}]"
-              + (f" -- {c['caches']}" if c.get("caches") else ""), file=out)
+        def span(k):
+            v = c.get(k)
+            return f"{v['median']:.2f} s [{v['min']:.2f} - {v['max']:.2f}]" if v else "not measured (--quick)"
+        print(f"CLI start ({c['command']}), launch to first frame done: cold {span('cold')} (target 5 s), "
+              f"warm {span('warm')} (target 2 s); whole command: cold {span('cold_whole')}, "
+              f"warm {span('warm_whole')}" + (f" -- {c['caches']}" if c.get("caches") else ""), file=out)
     pk = doc.get("peak")
     fl = doc.get("flops")
     if pk and fl:

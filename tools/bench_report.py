@@ -17,6 +17,9 @@ def _f(x):
 
 def results_markdown(d: dict, note: str = "") -> str:
     R, m, pk, cl, w = d["results"], d["machine"], d["peak"], d["cli_start"], d["workload"]
+
+    def span(v):
+        return f"{v['median']:.2f} s [{v['min']:.2f} - {v['max']:.2f}]" if v else "-"
     rows = {}
     for r in R:
         rows.setdefault((r["impl"], r["fp"]), {})[r["B"]] = r
@@ -90,10 +93,10 @@ vehicle-steps/s, median [min - max] of the repeats:
 | `lanes=1` (`--lanes 1`) | {b1s(32, '1')} | {b1s(64, '1')} |
 | the first `advance(250)` after `compile()`, `lanes=1` | {b1s(32, '1', 'first_call_s')} | {b1s(64, '1', 'first_call_s')} |
 
-| CLI `run plain_ground --set run.duration=0.02` | median [min - max] |
-| --- | --- |
-| cold (empty caches), target < 5 s | {cl['cold']['median']:.2f} s [{cl['cold']['min']:.2f} - {cl['cold']['max']:.2f}] |
-| warm, target < 2 s | {cl['warm']['median']:.2f} s [{cl['warm']['min']:.2f} - {cl['warm']['max']:.2f}] |
+| CLI `run plain_ground --set run.duration=0.02`, median [min - max] | launch to first frame done (the target) | whole command (outputs, speed plot, exit) |
+| --- | --- | --- |
+| cold (empty caches), target < 5 s | {span(cl['cold'])} | {span(cl.get('cold_whole'))} |
+| warm, target < 2 s | {span(cl['warm'])} | {span(cl.get('warm_whole'))} |
 
 ### Against the targets
 
@@ -103,7 +106,7 @@ vehicle-steps/s, median [min - max] of the repeats:
 | B = 4,096, f32: >= 6 x NumPy on 2 processes | {t32[4096]['speedup_vs_numpy_2p']:.1f} x |
 | B = 65,536 >= 80 % of the B = 4,096 rate | {100 * t32[65536]['vehicle_steps_per_s'] / t32[4096]['vehicle_steps_per_s']:.0f} %; state per vehicle {t32[4096]['state_bytes_per_vehicle']:.0f} bytes at both |
 | B = 1 plain-ground scene < 0.1 s | {b1.get((32, '1'), {}).get('median_s', float('nan')):.3f} s (f32, `lanes=1`) |
-| CLI cold start < 5 s, warm < 2 s | {cl['cold']['median']:.1f} s / {cl['warm']['median']:.1f} s |
+| CLI cold start < 5 s, warm < 2 s (launch to first frame) | {cl['cold']['median']:.2f} s / {cl['warm']['median']:.2f} s |
 
 """
 

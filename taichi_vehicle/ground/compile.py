@@ -1,19 +1,29 @@
 """Turn a :class:`GroundExpr` into an importable module of Taichi functions.
 
 Taichi compiles kernels from their Python source, so generated code must live in
-a real file: it is written once per expression (named by its hash) under the
-cache folder ``$TAICHI_VEHICLE_CACHE`` (default ``~/.cache/taichi_vehicle``).
+a real file: it is written once per expression under the cache folder
+``$TAICHI_VEHICLE_CACHE`` (default ``~/.cache/taichi_vehicle``), named by the hash of
+the expression and of the code generator's source, so that a file found there is
+imported as it is (without SymPy) and a changed generator writes new files.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import importlib.util
 import os
 import sys
 import tempfile
 from pathlib import Path
 
+from . import expr as _expr
 from .expr import GroundExpr, taichi_source
+
+
+@functools.lru_cache(maxsize=None)
+def _generator_hash() -> str:
+    return hashlib.sha256(Path(_expr.__file__).read_bytes()).hexdigest()[:8]
 
 
 def cache_dir() -> Path:
@@ -26,12 +36,12 @@ def cache_dir() -> Path:
 def ground_module(g: GroundExpr, fast_trig: bool = False):
     """Import (writing first if needed) the module holding ``ground_prep``, ``ground_H``
     and ``ground_H_grad`` (see :func:`taichi_source`)."""
-    name = f"taichi_vehicle_ground_{g.key}{'_fast' if fast_trig else ''}"
+    name = f"taichi_vehicle_ground_{g.key}_{_generator_hash()}{'_fast' if fast_trig else ''}"
     if name in sys.modules:
         return sys.modules[name]
-    src = taichi_source(g, fast_trig)
     path = cache_dir() / f"{name}.py"
-    if not path.exists() or path.read_text() != src:
+    if not path.exists():
+        src = taichi_source(g, fast_trig)
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
         with os.fdopen(fd, "w") as fh:
             fh.write(src)

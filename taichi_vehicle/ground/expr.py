@@ -11,20 +11,29 @@ from __future__ import annotations
 
 import ast
 import difflib
+import functools
 import hashlib
 from dataclasses import dataclass, field
 
-import sympy as sp
-
 COORDS = ("x", "y", "z")
-CONSTANTS = {"pi": sp.pi, "e": sp.E}
-FUNCTIONS = {
-    "sin": sp.sin, "cos": sp.cos, "tan": sp.tan,
-    "asin": sp.asin, "acos": sp.acos, "atan": sp.atan, "atan2": sp.atan2,
-    "sinh": sp.sinh, "cosh": sp.cosh, "tanh": sp.tanh,
-    "exp": sp.exp, "log": sp.log, "sqrt": sp.sqrt, "abs": sp.Abs,
+CONSTANTS = ("pi", "e")
+FUNCTIONS = {  # name: number of arguments
+    "sin": 1, "cos": 1, "tan": 1, "asin": 1, "acos": 1, "atan": 1, "atan2": 2,
+    "sinh": 1, "cosh": 1, "tanh": 1, "exp": 1, "log": 1, "sqrt": 1, "abs": 1,
 }
 _BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
+
+
+@functools.lru_cache(maxsize=None)
+def _sympy():
+    """SymPy and the whitelisted names in it (imported only when a ground's symbolic form
+    is needed: its import costs ~0.3 s of every start otherwise)."""
+    import sympy
+    funcs = {"sin": sympy.sin, "cos": sympy.cos, "tan": sympy.tan, "asin": sympy.asin,
+             "acos": sympy.acos, "atan": sympy.atan, "atan2": sympy.atan2, "sinh": sympy.sinh,
+             "cosh": sympy.cosh, "tanh": sympy.tanh, "exp": sympy.exp, "log": sympy.log,
+             "sqrt": sympy.sqrt, "abs": sympy.Abs}
+    return sympy, funcs, {"pi": sympy.pi, "e": sympy.E}
 
 
 class GroundExpressionError(ValueError):
@@ -33,22 +42,51 @@ class GroundExpressionError(ValueError):
 
 @dataclass(frozen=True)
 class GroundExpr:
-    """A parsed ground: ``H`` and its gradient as SymPy expressions.
+    """A parsed and checked ground expression.
 
-    ``param_names`` fixes the order of the per-vehicle parameter vector ``p``.
+    ``param_names`` fixes the order of the per-vehicle parameter vector ``p``. The
+    symbolic form (``H``, its gradient ``grad`` and ``symbols``, SymPy objects) is built
+    on first use.
     """
 
     source: str
-    H: sp.Expr
-    grad: tuple[sp.Expr, sp.Expr, sp.Expr]
     param_names: tuple[str, ...]
-    symbols: dict = field(repr=False, compare=False, default_factory=dict)
+    where: str = field(default="ground.H", compare=False, repr=False)
+    _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def key(self) -> str:
-        """A hash naming the compiled code (expression and parameter order)."""
-        text = f"{sp.srepr(self.H)}|{','.join(self.param_names)}"
+        """A hash naming the compiled code: the expression's syntax tree (spacing and
+        redundant parentheses do not matter) and the parameter order."""
+        tree = ast.dump(ast.parse(self.source, mode="eval"), annotate_fields=False)
+        text = f"{tree}|{','.join(self.param_names)}"
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def _symbolic(self) -> dict:
+        if not self._cache:
+            sp, funcs, consts = _sympy()
+            syms = {n: sp.Symbol(n, real=True) for n in COORDS + self.param_names}
+            H = sp.sympify(_to_sympy(ast.parse(self.source, mode="eval").body, syms, funcs, consts))
+            used = {s.name for s in H.free_symbols}
+            unused = [n for n in self.param_names if n not in used]
+            if unused:      # e.g. "z + 0*A": used in the text, gone from the expression
+                raise GroundExpressionError(
+                    f"{self.where}: parameter(s) {', '.join(unused)} given but not used in "
+                    f"H = \"{self.source}\"")
+            self._cache.update(H=H, grad=tuple(sp.diff(H, syms[c]) for c in COORDS), symbols=syms)
+        return self._cache
+
+    @property
+    def H(self):
+        return self._symbolic()["H"]
+
+    @property
+    def grad(self):
+        return self._symbolic()["grad"]
+
+    @property
+    def symbols(self) -> dict:
+        return self._symbolic()["symbols"]
 
 
 def _fail(source: str, node: ast.AST | None, what: str, where: str,
@@ -61,7 +99,7 @@ def _fail(source: str, node: ast.AST | None, what: str, where: str,
 
 
 def parse_ground(source: str, param_names, where: str = "ground.H") -> GroundExpr:
-    """Parse ``source`` into a :class:`GroundExpr`.
+    """Parse and check ``source``; return a :class:`GroundExpr`.
 
     ``param_names`` are the names the expression may use besides x, y, z, pi, e
     and the whitelisted functions. Raises :class:`GroundExpressionError` naming
@@ -79,60 +117,72 @@ def parse_ground(source: str, param_names, where: str = "ground.H") -> GroundExp
         raise GroundExpressionError(
             f"{where}: syntax error at column {exc.offset}: {exc.msg} in H = \"{source}\"") from None
     src = source.strip()
-    syms = {n: sp.Symbol(n, real=True) for n in COORDS + param_names}
-    allowed = sorted(set(COORDS) | set(param_names) | set(CONSTANTS))
+    names = set(COORDS) | set(param_names)
+    allowed = sorted(names | set(CONSTANTS))
+    used = set()
 
-    def conv(node):
-        if isinstance(node, ast.Expression):
-            return conv(node.body)
+    def check(node):
         if isinstance(node, ast.Constant):
             if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
                 raise _fail(src, node, "only numbers are allowed as constants, not", where)
-            return sp.Integer(node.value) if isinstance(node.value, int) else sp.Float(node.value)
-        if isinstance(node, ast.Name):
-            if node.id in syms:
-                return syms[node.id]
-            if node.id in CONSTANTS:
-                return CONSTANTS[node.id]
-            hint = difflib.get_close_matches(node.id, allowed + list(FUNCTIONS), n=1)
-            more = f" (did you mean '{hint[0]}'?)" if hint else ""
-            raise _fail(src, node, "unknown name", where,
-                        f"{more}; allowed names: {', '.join(allowed)} and parameters in [ground.params]")
-        if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
-            a, b = conv(node.left), conv(node.right)
-            op = type(node.op)
-            if op is ast.Add:
-                return a + b
-            if op is ast.Sub:
-                return a - b
-            if op is ast.Mult:
-                return a * b
-            if op is ast.Div:
-                return a / b
-            return a ** b
-        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
-            v = conv(node.operand)
-            return -v if isinstance(node.op, ast.USub) else v
-        if isinstance(node, ast.Call):
+        elif isinstance(node, ast.Name):
+            if node.id not in names and node.id not in CONSTANTS:
+                hint = difflib.get_close_matches(node.id, allowed + list(FUNCTIONS), n=1)
+                more = f" (did you mean '{hint[0]}'?)" if hint else ""
+                raise _fail(src, node, "unknown name", where,
+                            f"{more}; allowed names: {', '.join(allowed)} and parameters in [ground.params]")
+            used.add(node.id)
+        elif isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
+            check(node.left)
+            check(node.right)
+        elif isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+            check(node.operand)
+        elif isinstance(node, ast.Call):
             if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS:
                 raise _fail(src, node.func, "call of a function not in the whitelist "
                             f"({', '.join(sorted(FUNCTIONS))}):", where)
             if node.keywords:
                 raise _fail(src, node, "keyword arguments are not allowed:", where)
-            nargs = 2 if node.func.id == "atan2" else 1
+            nargs = FUNCTIONS[node.func.id]
             if len(node.args) != nargs:
                 raise _fail(src, node, f"{node.func.id} takes {nargs} argument(s):", where)
-            return FUNCTIONS[node.func.id](*[conv(a) for a in node.args])
-        raise _fail(src, node, f"{type(node).__name__} is not allowed:", where)
+            for a in node.args:
+                check(a)
+        else:
+            raise _fail(src, node, f"{type(node).__name__} is not allowed:", where)
 
-    H = sp.sympify(conv(tree))
-    used = {s.name for s in H.free_symbols}
+    check(tree.body)
     unused = [n for n in param_names if n not in used]
     if unused:
         raise GroundExpressionError(
             f"{where}: parameter(s) {', '.join(unused)} given but not used in H = \"{source}\"")
-    grad = tuple(sp.diff(H, syms[c]) for c in COORDS)
-    return GroundExpr(src, H, grad, param_names, syms)
+    return GroundExpr(src, param_names, where)
+
+
+def _to_sympy(node, syms, funcs, consts):
+    """The SymPy form of a checked expression tree."""
+    sp = _sympy()[0]
+    conv = lambda n: _to_sympy(n, syms, funcs, consts)  # noqa: E731
+    if isinstance(node, ast.Constant):
+        return sp.Integer(node.value) if isinstance(node.value, int) else sp.Float(node.value)
+    if isinstance(node, ast.Name):
+        return syms[node.id] if node.id in syms else consts[node.id]
+    if isinstance(node, ast.BinOp):
+        a, b = conv(node.left), conv(node.right)
+        op = type(node.op)
+        if op is ast.Add:
+            return a + b
+        if op is ast.Sub:
+            return a - b
+        if op is ast.Mult:
+            return a * b
+        if op is ast.Div:
+            return a / b
+        return a ** b
+    if isinstance(node, ast.UnaryOp):
+        v = conv(node.operand)
+        return -v if isinstance(node.op, ast.USub) else v
+    return funcs[node.func.id](*[conv(a) for a in node.args])
 
 
 # --------------------------------------------------------------------------------------
@@ -152,6 +202,7 @@ _NP_FUNCS = {
 
 def _print(expr, names: dict, backend: str) -> str:
     """Print a SymPy expression as Taichi (``backend='ti'``) or NumPy source."""
+    sp = _sympy()[0]
     funcs = _TI_FUNCS if backend == "ti" else _NP_FUNCS
     sqrt = "ti.sqrt" if backend == "ti" else "np.sqrt"
     p = lambda e: _print(e, names, backend)  # noqa: E731
@@ -203,6 +254,7 @@ def hoist_parameters(g: GroundExpr):
     vehicle, e.g. tan(angle*pi/180)) and point expressions of x, y, z and q.
 
     Returns ``(q_exprs, H, grad)`` with the q's as SymPy expressions of the parameters."""
+    sp = _sympy()[0]
     params = {g.symbols[n] for n in g.param_names}
     qs: dict = {}
 
@@ -228,6 +280,7 @@ def hoist_parameters(g: GroundExpr):
 
 def _body(g: GroundExpr, backend: str, with_grad: bool, indent: str, exprs=None,
           q_names=None) -> list[str]:
+    sp = _sympy()[0]
     names = {c: c for c in COORDS}
     for i, n in enumerate(g.param_names):
         names[n] = f"p[{i}]" if backend == "ti" else f"p[..., {i}]"
@@ -256,6 +309,7 @@ def taichi_source(g: GroundExpr, fast_trig: bool = False) -> str:
 
     ``fast_trig`` prints sin/cos of point coordinates as polynomials (for float32,
     where they are ~1e-7 accurate, vectorise, and are several times cheaper)."""
+    sp = _sympy()[0]
     q_exprs, H, grad = hoist_parameters(g)
     q_names = [f"q_{i}" for i in range(len(q_exprs))]
     p_names = {n: f"pr_{i}" for i, n in enumerate(g.param_names)}
