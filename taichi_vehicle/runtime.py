@@ -20,5 +20,10 @@ def init(arch: str = "cpu", fp: int | str = 64, **kwargs) -> None:
     # Taichi's own "advanced" IR optimisation takes ~10x longer on the fused lane kernel
     # for no measurable speed-up (LLVM still optimises): off by default.
     kwargs.setdefault("advanced_optimization", False)
+    # IEEE arithmetic, no fast-math: results are then bit for bit the same at every lane
+    # width (fast-math lets LLVM reassociate, and vectorise the rim-point loop across
+    # points, which spilled registers: float32 at B = 4,096 ran ~2.4 M vehicle-steps/s
+    # with it, ~3.9 M without, 8 lanes), and NaN checks are not optimised away.
+    kwargs.setdefault("fast_math", False)
     _frontend_cache.apply()          # faster kernel compiles; see its docstring
     ti.init(arch=getattr(ti, ARCHS[arch]), default_fp=ti.f32 if fp == "32" else ti.f64, **kwargs)

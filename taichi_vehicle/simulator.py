@@ -8,6 +8,7 @@ buffer, and writes its state back at the end of the launch.
 """
 
 
+import os
 import time
 
 import numpy as np
@@ -28,6 +29,18 @@ from .scene import Scene, SceneError
 _RECORD_BYTES = 64 * 2**20   # bound of the per-launch frame buffer
 
 
+def default_lanes(n_vehicles: int, fp, threads: int | None = None) -> int:
+    """The widest lane width (a power of two, at most 8 in float32 and 4 in float64: one
+    256-bit AVX register) that still gives each CPU thread a pack of vehicles; 1 for a
+    single vehicle. Measured on the 2-core development machine (docs/PERFORMANCE.md)."""
+    widest = 8 if fp == ti.f32 else 4
+    threads = threads or max(1, os.cpu_count() or 1)
+    L = 1
+    while L < widest and 2 * L * threads <= n_vehicles:
+        L *= 2
+    return L
+
+
 def current_fp():
     """The default float type Taichi was initialised with."""
     return ti.lang.impl.get_runtime().default_fp
@@ -41,9 +54,10 @@ class Simulator:
     e.g. ``"ground.params.A"``, ``"vehicle.body_mass"``) to an array of B values.
     Precision follows ``ti.init(default_fp=...)``; the scene's ``run.precision``
     must agree (see :func:`taichi_vehicle.init`). ``lanes`` vehicles share one thread
-    in SIMD lanes (default 4 for float32, 2 for float64, whatever B is; see
-    docs/PERFORMANCE.md). Results are bitwise independent of the batch at a given lane
-    width; float32 results at different widths differ by round-off.
+    in SIMD lanes (default: :func:`default_lanes`, from B and the precision; see
+    docs/PERFORMANCE.md). Results do not depend on the lane width nor on the batch:
+    vehicle i of any batch is bit for bit the same vehicle run alone (Taichi runs
+    without fast-math, see :func:`taichi_vehicle.init`).
     """
 
     def __init__(self, scene: Scene, n_vehicles: int | None = None, per_vehicle: dict | None = None,
@@ -61,10 +75,7 @@ class Simulator:
         self.n_vehicles = self.batch.n_vehicles
         self.n_rim = self.batch.n_rim
         self.fast = fp == ti.f32       # polynomial sin/cos (~1e-7) in float32 runs
-        default_lanes = 4 if fp == ti.f32 else 2
-        # The lane width is fixed by the precision, not by B, so that vehicle i of any batch
-        # is bit for bit the same vehicle run alone (lanes=1 is faster for one vehicle).
-        self.lanes = Lanes(self.n_vehicles, lanes or default_lanes)
+        self.lanes = Lanes(self.n_vehicles, lanes or default_lanes(self.n_vehicles, fp))
         # at least 16 blocks of 512 loop iterations (see _advance)
         self._spread = int(min(512, max(1, -(-16 * 512 // self.lanes.n_packs))))
         self.model = Model(self.batch, fp, self.lanes)

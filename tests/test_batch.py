@@ -59,14 +59,26 @@ def test_a_diverging_vehicle_is_frozen_and_the_others_go_on():
     assert np.array_equal(a["body_com"][:, 0], a["body_com"][:, 2])
 
 
-@pytest.mark.parametrize("name, atol", [("cosine_wave", 0.0), ("plain_ground", 1e-12)])
-def test_lane_widths_agree_in_f64(name, atol):
-    # One vehicle per thread and two in SIMD lanes. On the cosine both branch on contact: the
-    # same arithmetic, the same bits. On the plane the lanes compute the contact branch-free
-    # and the compiler contracts a few operations differently: equal to round-off (1 ulp seen).
+@pytest.mark.parametrize("name", ["cosine_wave", "plain_ground"])
+def test_lane_widths_give_the_same_bits(name):
+    # One vehicle per thread, and 2 or 4 in SIMD lanes (the plane's contact is then computed
+    # branch-free): without fast-math the compiler may not reorder, so the bits are the same.
     sc = scene(name, run__duration=0.3)
     spins = np.array([3.0, 7.0, 11.0])
     a = [tv.Simulator(sc, n_vehicles=3, per_vehicle={"initial.wheel_spin": spins}, lanes=L).run()
-         .as_arrays()["body_com"] for L in (1, 2)]
-    assert np.allclose(a[0], a[1], rtol=0, atol=atol)
+         .as_arrays()["body_com"] for L in (1, 2, 4)]
+    assert np.array_equal(a[0], a[1]) and np.array_equal(a[0], a[2])
     assert np.ptp(a[0][-1, :, 0]) > 0.05
+
+
+def test_default_lanes_follow_the_batch():
+    import taichi as ti
+
+    from taichi_vehicle.simulator import default_lanes
+    assert default_lanes(1, ti.f32, threads=2) == 1
+    assert default_lanes(3, ti.f32, threads=2) == 1
+    assert default_lanes(4, ti.f32, threads=2) == 2
+    assert default_lanes(16, ti.f32, threads=2) == 8
+    assert default_lanes(4096, ti.f32, threads=2) == 8
+    assert default_lanes(4096, ti.f64, threads=2) == 4
+    assert default_lanes(32, ti.f64, threads=16) == 2         # a pack for each of 16 threads
