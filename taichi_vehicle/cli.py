@@ -38,7 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--points", action="store_true", help="also record every point at every frame")
     p.add_argument("--lanes", type=int, default=None,
                    help="vehicles per thread in SIMD lanes (default: from the number of "
-                        "vehicles, up to 8 in f32 and 4 in f64, 1 for a single vehicle; "
+                        "vehicles, up to 8 in f32 and 2 in f64, 1 for a single vehicle; "
                         "the results do not depend on it)")
     p.add_argument("--plot-vehicles", default=None, help="vehicles drawn in speed.png, e.g. 0,5,9")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -80,5 +80,6 @@ def test_default_lanes_follow_the_batch():
     assert default_lanes(4, ti.f32, threads=2) == 2
     assert default_lanes(16, ti.f32, threads=2) == 8
     assert default_lanes(4096, ti.f32, threads=2) == 8
-    assert default_lanes(4096, ti.f64, threads=2) == 4
-    assert default_lanes(32, ti.f64, threads=16) == 2         # a pack for each of 16 threads
+    assert default_lanes(4096, ti.f64, threads=2) == 2
+    assert default_lanes(3, ti.f64, threads=2) == 1
+    assert default_lanes(16, ti.f32, threads=16) == 1         # a pack for each of 16 threads
