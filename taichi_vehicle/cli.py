@@ -28,6 +28,10 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu", help="Taichi backend")
     p.add_argument("--fp", choices=("32", "64"), default=None,
                    help="float precision (default: the scene's run.precision)")
+    p.add_argument("--fast-math", action="store_true",
+                   help="let LLVM reorder floating-point arithmetic: ~30%% faster for one vehicle, "
+                        "slower for batches, and results then differ in round-off between batch "
+                        "sizes (default: IEEE arithmetic, bit-identical at every lane width)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -50,6 +54,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_live_arguments(p)
 
 
+def fast_math_enabled() -> bool:
+    import taichi as ti
+    return bool(ti.lang.impl.current_cfg().fast_math)
+
+
 def prepare(args, extra_overrides=None):
     """Load the scene with overrides, initialise Taichi; return the scene."""
     from . import load_scene
@@ -62,7 +71,7 @@ def prepare(args, extra_overrides=None):
         overrides.append(f'run.precision="f{args.fp}"')
     overrides += extra_overrides or []
     scene = load_scene(args.scene, overrides)
-    init(arch=args.arch, fp=scene["run.precision"][1:])
+    init(arch=args.arch, fp=scene["run.precision"][1:], fast_math=bool(getattr(args, "fast_math", False)))
     return scene
 
 
@@ -102,7 +111,8 @@ def write_outputs(out: Path, scene, sim, rec, timings: dict, plot_vehicles=None)
     save_npz(out / "trajectory.npz", status=st["status"], ground_params=sim.batch.ground_params,
              **topo, **arrays)
     summary = summarize(scene, arrays, st["status"], st["diverged_step"],
-                        {"steps": sim.step_count, "timings_s": timings})
+                        {"steps": sim.step_count, "timings_s": timings,
+                         "kernel": {"lanes": sim.lanes.L, "fast_math": fast_math_enabled()}})
     save_json(out / "summary.json", summary)
     speed_plot(out / "speed.png", np.linalg.norm(arrays["body_vel"], axis=-1),
                title=Path(scene.source).stem, vehicles=plot_vehicles,

@@ -22,8 +22,9 @@ def init(arch: str = "cpu", fp: int | str = 64, **kwargs) -> None:
     kwargs.setdefault("advanced_optimization", False)
     # IEEE arithmetic, no fast-math: results are then bit for bit the same at every lane
     # width (fast-math lets LLVM reassociate, and vectorise the rim-point loop across
-    # points, which spilled registers: float32 at B = 4,096 ran ~2.4 M vehicle-steps/s
-    # with it, ~3.9 M without, 8 lanes), and NaN checks are not optimised away.
+    # points, which spilled registers: float32 at B = 4,096 and 8 lanes ran 1.96 M
+    # vehicle-steps/s with it, 3.98 M without, tools/lane_study.py), and NaN checks are not
+    # optimised away. ``fast_math=True`` is faster for a single vehicle (one lane).
     kwargs.setdefault("fast_math", False)
     _frontend_cache.apply()          # faster kernel compiles; see its docstring
     ti.init(arch=getattr(ti, ARCHS[arch]), default_fp=ti.f32 if fp == "32" else ti.f64, **kwargs)

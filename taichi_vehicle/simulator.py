@@ -32,9 +32,10 @@ _RECORD_BYTES = 64 * 2**20   # bound of the per-launch frame buffer
 def default_lanes(n_vehicles: int, fp, threads: int | None = None) -> int:
     """The widest lane width (a power of two, at most 8 in float32 and 2 in float64) that
     still gives each CPU thread a pack of vehicles; 1 for a single vehicle. The widest
-    widths are the fastest measured on the 2-core development machine at B = 4,096 (f32:
-    8 lanes ~3.9 M vehicle-steps/s against ~2.6 M with 4; f64: 2 lanes ~1.15 M against
-    ~1.03 M with 4; docs/PERFORMANCE.md)."""
+    widths are what paid on the 2-core development machine at B = 4,096
+    (``tools/lane_study.py``, docs/PERFORMANCE.md: float32 3.98 M vehicle-steps/s with 8
+    lanes against 2.30 M with 4; float64 0.82 M with 2 lanes and 0.85 M with 4, equal
+    within the noise, and 2 compile in half the time)."""
     widest = 8 if fp == ti.f32 else 2
     threads = threads or max(1, os.cpu_count() or 1)
     L = 1

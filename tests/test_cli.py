@@ -67,3 +67,15 @@ def test_bad_input_gives_a_clear_error(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "vehicle.body_mass" in err and "> 0" in err
     assert not (tmp_path / "summary.json").exists()
+
+
+def test_fast_math_is_off_by_default_and_can_be_asked_for(tmp_path):
+    for extra, want in (([], False), (["--fast-math"], True)):
+        out = tmp_path / f"fm{want}"
+        r = subprocess.run([sys.executable, "-m", "taichi_vehicle", "run", "plain_ground", "--set",
+                            "run.duration=0.02", "--quiet", "--out", str(out), *extra],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        s = json.loads((out / "summary.json").read_text())
+        assert s["kernel"] == {"lanes": 1, "fast_math": want}
+        assert s["timings_s"]["first_frames_done_unix"] > 0

@@ -255,17 +255,18 @@ def worker_taichi(spec: dict) -> dict:
     t_import = time.perf_counter() - t0
     fp, B = spec["fp"], spec["B"]
     t = time.perf_counter()
-    tv.init(fp=fp, offline_cache_file_path=spec["cache"])
+    tv.init(fp=fp, offline_cache_file_path=spec["cache"], fast_math=bool(spec.get("fast_math")))
     t_init = time.perf_counter() - t
     scene = workload_scene(tv.load_scene, fp)
     t = time.perf_counter()
-    sim = tv.Simulator(scene, n_vehicles=B, per_vehicle=tiled_values(B))
+    sim = tv.Simulator(scene, n_vehicles=B, per_vehicle=tiled_values(B), lanes=spec.get("lanes"))
     t_build = time.perf_counter() - t
     t = time.perf_counter()
     sim.compile()
     ti.sync()
     t_compile = time.perf_counter() - t
-    out = {"import_s": t_import, "init_s": t_init, "build_s": t_build, "compile_s": t_compile}
+    out = {"import_s": t_import, "init_s": t_init, "build_s": t_build, "compile_s": t_compile,
+           "lanes": sim.lanes.L}
     if spec.get("compile_only"):
         out["peak_rss_mb"] = _peak_rss_mb()
         return out
@@ -360,7 +361,7 @@ def worker_plain(spec: dict) -> dict:
 
     import taichi_vehicle as tv
     fp = spec["fp"]
-    tv.init(fp=fp, offline_cache_file_path=spec["cache"])
+    tv.init(fp=fp, offline_cache_file_path=spec["cache"], fast_math=bool(spec.get("fast_math")))
     scene = tv.load_scene("plain_ground", {"run.precision": f"f{fp}"})
     sim = tv.Simulator(scene, n_vehicles=1, lanes=spec.get("lanes"))
     t = time.perf_counter()
@@ -382,7 +383,8 @@ def worker_plain(spec: dict) -> dict:
     v_end = float(np.linalg.norm(rec["body_vel"][-1, 0]))
     return {"steps": steps, "frames": frames, "compile_s": t_compile, "first_call_s": first,
             "repeats_s": times, "median_s": float(np.median(times)), "min_s": float(min(times)),
-            "max_s": float(max(times)), "final_speed": v_end, "peak_rss_mb": _peak_rss_mb()}
+            "max_s": float(max(times)), "final_speed": v_end, "peak_rss_mb": _peak_rss_mb(),
+            "lanes": sim.lanes.L, "fast_math": bool(spec.get("fast_math"))}
 
 
 WORKERS = {"prepare": worker_prepare, "taichi": worker_taichi, "numpy": worker_numpy,
@@ -586,7 +588,7 @@ def print_table(doc: dict, out=sys.stdout) -> None:
             print(f"plain_ground f{p['fp']}: ERROR {p['error'][:200]}", file=out)
             continue
         ok = "meets" if p["median_s"] < 0.1 else "misses"
-        print(f"\nB = 1 target, plain_ground f{p['fp']} lanes {p.get('lanes', 'default')}: {p['steps']} steps (advance({p['frames']})) in "
+        print(f"\nB = 1 target, plain_ground f{p['fp']} {p.get('variant', 'default')} (lanes {p.get('lanes')}): {p['steps']} steps (advance({p['frames']})) in "
               f"{p['median_s']:.3f} s median [{p['min_s']:.3f} - {p['max_s']:.3f}] -> {ok} the 0.1 s target; "
               f"first call after compile() {p['first_call_s']:.3f} s; compile {p['compile_s']:.2f} s",
               file=out, end="")
@@ -860,13 +862,14 @@ def run(args) -> int:
         if "taichi" in impls and not args.no_plain:
             doc["b1_target"] = []
             for fp in (fps[:1] if quick and not args.fp_given else fps):
-                for lanes in (None, 1):          # the default lane width, and no lanes
-                    log(f"B = 1 target: plain_ground f{fp}, 100,000 steps, lanes {lanes or 'default'}")
-                    ti_c, gr_c = caches(f"plain-f{fp}-l{lanes}")
-                    r = run_worker({"kind": "plain", "fp": fp, "cache": ti_c, "lanes": lanes,
+                # the defaults (IEEE arithmetic, one lane), and tv.init(fast_math=True)
+                for variant in ("default", "fast_math"):
+                    log(f"B = 1 target: plain_ground f{fp}, 100,000 steps, {variant}")
+                    ti_c, gr_c = caches(f"plain-f{fp}-{variant}")
+                    r = run_worker({"kind": "plain", "fp": fp, "cache": ti_c, "fast_math": variant == "fast_math",
                                     "repeats": max(3, repeats)}, {"TAICHI_VEHICLE_CACHE": gr_c})
                     r["fp"] = fp
-                    r["lanes"] = lanes or "default"
+                    r["variant"] = variant
                     doc["b1_target"].append(r)
         if not args.no_cli:
             log("CLI start-up")

@@ -29,22 +29,22 @@ def results_markdown(d: dict, note: str = "") -> str:
                  if B in bs and bs[B].get("vehicle_steps_per_s") else "skipped"
                  for B in (1, 16, 256, 4096, 65536)]
         thr.append(f"| {impl} | f{fp} | " + " | ".join(cells) + " |")
-    per = ["| impl | fp | B | sim-s/s | build cold/warm s | compile cold/warm s | peak RSS MB | state B/vehicle | x NumPy 1p | x NumPy 2p | % of peak |",
-           "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    per = ["| impl | fp | B | lanes | sim-s/s | build cold/warm s | compile cold/warm s | peak RSS MB | state B/vehicle | x NumPy 1p | x NumPy 2p | % of peak |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in R:
         if not r.get("vehicle_steps_per_s"):
             continue
         b = f"{r['build_s_cold']:.2f} / {r['build_s_warm']:.2f}" if r.get("build_s_cold") is not None else "-"
         c = f"{r['compile_s_cold']:.2f} / {r['compile_s_warm']:.2f}" if r.get("compile_s_cold") is not None else "-"
         share = r.get("share_of_peak") or 0.0
-        per.append(f"| {r['impl']} | f{r['fp']} | {r['B']} | {r['sim_seconds_per_s']:.3g} | {b} | {c} | "
+        per.append(f"| {r['impl']} | f{r['fp']} | {r['B']} | {r.get('lanes', '-')} | {r['sim_seconds_per_s']:.3g} | {b} | {c} | "
                    f"{r['peak_rss_mb']:.0f} | {r['state_bytes_per_vehicle']:.0f} | "
                    f"{_f(r.get('speedup_vs_numpy_1p'))} | {_f(r.get('speedup_vs_numpy_2p'))} | "
                    f"{100 * share if share < 1 else share:.2f} |")
-    b1 = {(p["fp"], str(p.get("lanes", "default"))): p for p in d.get("b1_target", [])}
+    b1 = {(p["fp"], p.get("variant", "default")): p for p in d.get("b1_target", [])}
 
-    def b1s(fp, lanes, key="median_s"):
-        p = b1.get((fp, lanes))
+    def b1s(fp, variant, key="median_s"):
+        p = b1.get((fp, variant))
         if not p:
             return "-"
         if key == "first_call_s":
@@ -58,7 +58,9 @@ Measured with `python tools/bench.py --json docs/bench.json --plot docs/img/benc
 ({d['total_wall_s']:.0f} s wall) on this project's development machine: {m['cpu']}, {m['cores']} cores,
 {m['memory_gib']:.0f} GiB, no GPU, Python {m['python']}, NumPy {m['numpy']}, Taichi {m['taichi']}; load
 average {m['load_average_at_start'][0]:.2f} at the start. Raw figures: [`bench.json`](bench.json).
-Taichi runs with its default lane width (4 vehicles per thread in float32, 2 in float64).
+Taichi runs with its defaults: IEEE arithmetic (no fast-math) and the lane width chosen from B
+(`default_lanes`: 1 for one vehicle, then up to 8 vehicles per thread in float32 and 2 in float64;
+the *lanes* column).
 {note}
 
 ### Workload figures
@@ -89,9 +91,9 @@ vehicle-steps/s, median [min - max] of the repeats:
 
 | plain_ground, 100,000 steps, `advance(250)` after `compile()` (target < 0.1 s) | f32 | f64 |
 | --- | --- | --- |
-| default lanes (4 / 2: one vehicle and 3 / 1 padding lanes) | {b1s(32, 'default')} | {b1s(64, 'default')} |
-| `lanes=1` (`--lanes 1`) | {b1s(32, '1')} | {b1s(64, '1')} |
-| the first `advance(250)` after `compile()`, `lanes=1` | {b1s(32, '1', 'first_call_s')} | {b1s(64, '1', 'first_call_s')} |
+| defaults (one lane, IEEE arithmetic) | {b1s(32, 'default')} | {b1s(64, 'default')} |
+| `tv.init(fast_math=True)` (not bit-reproducible across lane widths) | {b1s(32, 'fast_math')} | {b1s(64, 'fast_math')} |
+| the first `advance(250)` after `compile()`, defaults | {b1s(32, 'default', 'first_call_s')} | {b1s(64, 'default', 'first_call_s')} |
 
 | CLI `run plain_ground --set run.duration=0.02`, median [min - max] | launch to first frame done (the target) | whole command (outputs, speed plot, exit) |
 | --- | --- | --- |
@@ -105,7 +107,7 @@ vehicle-steps/s, median [min - max] of the repeats:
 | B = 4,096, f32: >= 2.5 M vehicle-steps/s | {t32[4096]['vehicle_steps_per_s'] / 1e6:.2f} M median ({t32[4096]['min'] / 1e6:.2f} - {t32[4096]['max'] / 1e6:.2f}) |
 | B = 4,096, f32: >= 6 x NumPy on 2 processes | {t32[4096]['speedup_vs_numpy_2p']:.1f} x |
 | B = 65,536 >= 80 % of the B = 4,096 rate | {100 * t32[65536]['vehicle_steps_per_s'] / t32[4096]['vehicle_steps_per_s']:.0f} %; state per vehicle {t32[4096]['state_bytes_per_vehicle']:.0f} bytes at both |
-| B = 1 plain-ground scene < 0.1 s | {b1.get((32, '1'), {}).get('median_s', float('nan')):.3f} s (f32, `lanes=1`) |
+| B = 1 plain-ground scene < 0.1 s | {b1.get((32, 'default'), {}).get('median_s', float('nan')):.3f} s (f32, defaults); {b1.get((32, 'fast_math'), {}).get('median_s', float('nan')):.3f} s with fast-math |
 | CLI cold start < 5 s, warm < 2 s (launch to first frame) | {cl['cold']['median']:.2f} s / {cl['warm']['median']:.2f} s |
 
 """
