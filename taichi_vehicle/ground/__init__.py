@@ -2,7 +2,8 @@
 
 from .bundled import BUNDLED
 from .compile import ground_module
-from .expr import GroundExpr, GroundExpressionError, numpy_function, parse_ground, taichi_source
+from .expr import (GroundExpr, GroundExpressionError, dual_function, numpy_function, parse_ground,
+                   taichi_source)
 
-__all__ = ["BUNDLED", "GroundExpr", "GroundExpressionError", "ground_module", "numpy_function",
-           "parse_ground", "taichi_source"]
+__all__ = ["BUNDLED", "GroundExpr", "GroundExpressionError", "dual_function", "ground_module",
+           "numpy_function", "parse_ground", "taichi_source"]

@@ -26,17 +26,38 @@ def _generator_hash() -> str:
     return hashlib.sha256(Path(_expr.__file__).read_bytes()).hexdigest()[:8]
 
 
-def cache_dir() -> Path:
+def cache_root() -> Path:
+    """The folder of the generated modules (not created)."""
     root = os.environ.get("TAICHI_VEHICLE_CACHE") or Path.home() / ".cache" / "taichi_vehicle"
-    path = Path(root) / "grounds"
+    return Path(root) / "grounds"
+
+
+def cache_dir() -> Path:
+    path = cache_root()
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def module_name(g: GroundExpr, fast_trig: bool = False) -> str:
+    """The module's name: the expression's key and the generator's hash (a changed
+    ``expr.py`` names new modules, so a cached one is never stale)."""
+    return f"taichi_vehicle_ground_{g.key}_{_generator_hash()}{'_fast' if fast_trig else ''}"
+
+
+def is_cached(g: GroundExpr) -> bool:
+    """Whether a module of ``g`` was written by this generator: it passed every check of
+    :func:`~taichi_vehicle.ground.expr.parse_ground`, the symbolic ones included."""
+    try:
+        root = cache_root()
+        return any((root / f"{module_name(g, fast)}.py").is_file() for fast in (False, True))
+    except OSError:
+        return False
 
 
 def ground_module(g: GroundExpr, fast_trig: bool = False):
     """Import (writing first if needed) the module holding ``ground_prep``, ``ground_H``
     and ``ground_H_grad`` (see :func:`taichi_source`)."""
-    name = f"taichi_vehicle_ground_{g.key}_{_generator_hash()}{'_fast' if fast_trig else ''}"
+    name = module_name(g, fast_trig)
     if name in sys.modules:
         return sys.modules[name]
     path = cache_dir() / f"{name}.py"
