@@ -1,6 +1,11 @@
-"""The sweep command: spec parsing and expansion, metrics, resume, refusal, Dask."""
+"""The sweep command: spec parsing and expansion, metrics, resume, refusal, Dask,
+CSV and Parquet, progress."""
 
+import io
 import json
+import os
+import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -14,8 +19,11 @@ import taichi_vehicle as tv
 from taichi_vehicle import cli
 from taichi_vehicle.scene import validate
 from taichi_vehicle.sweep import SweepError, make_plan, read_csv, resolve_spec, scene_with
-from taichi_vehicle.sweep.runner import SLICE_FRAMES, Reducer
+from taichi_vehicle.sweep.metrics import Reducer, metric_names
+from taichi_vehicle.sweep.plan import SLICE_FRAMES
+from taichi_vehicle.sweep.progress import Progress, SweepProgress
 from taichi_vehicle.sweep.spec import scene_raw
+from taichi_vehicle.sweep.table import read_parquet, write_csv, write_parquet
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -44,8 +52,32 @@ def reference(tmp_path_factory):
     return out
 
 
-def _sweep_cmd(out, *extra):
-    return [sys.executable, "-m", "taichi_vehicle", "sweep", *SWEEP, "--out", str(out), *extra]
+def _sweep_cmd(out, *extra, quiet=True):
+    return [sys.executable, "-m", "taichi_vehicle", "sweep", *(SWEEP if quiet else SWEEP[:-1]),
+            "--out", str(out), *extra]
+
+
+# a plain progress line of the sweep: "cosine_wave: 38% 3/8 veh, ..."
+PROGRESS_LINE = re.compile(r"^cosine_wave: \d+% \d+/8 veh, .*elapsed \d\d:\d\d.*$", re.M)
+
+
+def _pyarrow_parquet():
+    """pyarrow.parquet; a skip where pyarrow is not installed, unless it is required:
+    where the installed test extras list it, or TV_REQUIRE_PARQUET=1 (then a failure)."""
+    try:
+        import pyarrow.parquet as pq
+        return pq
+    except ImportError:
+        pass
+    from importlib import metadata
+    try:
+        reqs = metadata.requires("taichi-vehicle") or []
+    except metadata.PackageNotFoundError:
+        reqs = []
+    if os.environ.get("TV_REQUIRE_PARQUET") == "1" or any(
+            re.match(r"pyarrow\b", r) and re.search(r"extra\s*==\s*['\"]test['\"]", r) for r in reqs):
+        pytest.fail("pyarrow is required (test extras or TV_REQUIRE_PARQUET=1) but not installed")
+    pytest.skip("pyarrow is not installed (pip install 'taichi-vehicle[parquet]')")
 
 
 # --------------------------------------------------------------------------- expansion
@@ -203,6 +235,17 @@ def test_reducer_running_metrics():
     assert r["diverged"].tolist() == [0, 1, 0] and r["diverged_step"].tolist() == [-1, 17, -1]
 
 
+def test_old_runner_names_still_import():
+    from taichi_vehicle.sweep import runner
+
+    with pytest.warns(DeprecationWarning, match="moved to taichi_vehicle.sweep.metrics"):
+        assert runner.Reducer is Reducer
+    with pytest.warns(DeprecationWarning, match="moved to taichi_vehicle.sweep.executors"):
+        from taichi_vehicle.sweep.runner import dask_task  # noqa: F401
+    with pytest.raises(AttributeError):
+        runner.no_such_name  # noqa: B018
+
+
 # --------------------------------------------------------------------------- runs
 def test_outputs(reference):
     rows = read_csv(reference / "results.csv")
@@ -217,10 +260,135 @@ def test_outputs(reference):
     assert [v["spec"] for v in s["spec"]["vary"]] == ["0.2:0.5:4", "8,12"]
     assert s["totals"]["vehicle_steps"] == 8 * 40000 and s["n_vehicles"] == 8
     assert (reference / "phase.png").stat().st_size > 5000
-    pytest.importorskip("pyarrow")
-    import pyarrow.parquet as pq
-    t = pq.read_table(reference / "results.parquet").to_pydict()
-    assert t["final_x"] == rows["final_x"].tolist() and t["crossed"] == [bool(v) for v in rows["crossed"]]
+
+
+def test_parquet_equals_csv(reference):
+    """results.parquet holds the CSV's table: the same columns in the same order, the
+    same values bit for bit, crossed and diverged as booleans."""
+    pq = _pyarrow_parquet()
+    s = json.loads((reference / "summary.json").read_text())
+    assert "results.parquet" in s["outputs"]
+    rows = read_csv(reference / "results.csv")
+    t = read_parquet(reference / "results.parquet")
+    assert list(t) == list(rows)
+    assert pq.read_table(reference / "results.parquet").num_rows == 8
+    for k, c in rows.items():
+        if k in ("crossed", "diverged"):
+            assert t[k].dtype == bool and t[k].tolist() == [bool(v) for v in c], k
+        elif c.dtype.kind == "f":
+            assert t[k].dtype == np.float64 and np.array_equal(t[k].view(np.int64), c.view(np.int64)), k
+        else:
+            assert t[k].dtype == c.dtype and t[k].tolist() == c.tolist(), k
+
+
+def test_csv_roundtrip_exact(tmp_path, monkeypatch):
+    """The csv-module writer: repr floats (exact round trip, nan, inf, -0.0, the extremes),
+    whole-number ints, quoted strings; read back to the same columns. (No subnormals: once
+    Taichi is initialised this process flushes them to zero, float("5e-324") included.)"""
+    f = np.array([0.1 + 0.2, 1 / 3, -0.0, 2.2250738585072014e-308, 1.7976931348623157e308, np.nan,
+                  -np.inf, 2.0])
+    cols = {"index": np.arange(8), "ground.params.A": f, "control.drive": np.array(
+                ["axle", "a,b", 'say "x"', "external_world_y", "", "1e5x", "nan?", "z"], dtype=object),
+            "vehicle.rim_points": np.array([12, 16] * 4),
+            "cross_x": np.float32(0.1) + np.zeros(8, np.float32),
+            "crossed": np.array([1, 0] * 4), "diverged_step": np.array([-1, 2**40, -1, 0, -1, 7, -1, 3])}
+    path = tmp_path / "r.csv"
+    write_csv(path, cols, block=3)              # several blocks of rows
+    raw = path.read_bytes()
+    assert raw.startswith(b"index,ground.params.A,control.drive,vehicle.rim_points,cross_x,crossed,"
+                          b"diverged_step\r\n0,0.30000000000000004,axle,12,0.10000000149011612,1,-1\r\n")
+    assert b',"a,b",' in raw and b',"say ""x""",' in raw and b",nan," in raw and b",-inf," in raw
+    assert raw.count(b"\r\n") == 9 and b",2.2250738585072014e-308," in raw and b"-0.0" in raw
+    back = read_csv(path)
+    assert list(back) == list(cols)
+    for k, c in cols.items():
+        if c.dtype.kind == "f":
+            assert back[k].dtype == np.float64
+            assert np.array_equal(back[k].view(np.int64), c.astype(np.float64).view(np.int64)), k
+        elif c.dtype == object:
+            assert back[k].tolist() == c.tolist(), k
+        else:
+            assert back[k].dtype == np.int64 and back[k].tolist() == c.tolist(), k
+    # written again from what was read: the same bytes
+    write_csv(tmp_path / "again.csv", back)
+    assert (tmp_path / "again.csv").read_bytes() == raw
+    # without pyarrow no Parquet file, and no error
+    monkeypatch.setitem(sys.modules, "pyarrow", None)
+    assert write_parquet(tmp_path / "r.parquet", cols) is False and not (tmp_path / "r.parquet").exists()
+
+
+# --------------------------------------------------------------------------- progress
+def test_progress_plain_lines_when_not_a_tty():
+    out = io.StringIO()                         # not a TTY: plain lines
+    p = Progress(10, unit="frame", desc="demo", file=out, interval=3600)
+    assert p.plain and p.bar is None
+    for _ in range(10):
+        p.update(1)
+    p.close()
+    lines = out.getvalue().splitlines()
+    # at most one line per interval: only the start and the end
+    assert len(lines) == 2, lines
+    assert lines[0] == "demo: 0% 0/10 frame, elapsed 00:00"
+    assert re.fullmatch(r"demo: 100% 10/10 frame, [\d.e+]+ frame/s, elapsed \d\d:\d\d, ETA 00:00", lines[1])
+    # interval 0: a line for every update; the postfix after the counts; close adds nothing new
+    out = io.StringIO()
+    with Progress(4, unit="veh", file=out, interval=0, initial=1, postfix="0/2 chunks") as p:
+        p.update(1.5)
+        p.set_postfix("1/2 chunks")
+        p.update(1.5)
+    lines = out.getvalue().splitlines()
+    assert [ln.split(",")[0] for ln in lines] == ["25% 1/4 veh", "62% 2/4 veh", "100% 4/4 veh"]
+    assert lines[0].endswith("; 0/2 chunks") and lines[2].endswith("; 1/2 chunks") and "ETA" in lines[1]
+    # a close before the end prints where it stopped
+    out = io.StringIO()
+    p = Progress(100, file=out, interval=3600)
+    p.update(30)
+    p.close()
+    p.update(5)                                 # after close: ignored
+    assert [ln.split(",")[0] for ln in out.getvalue().splitlines()] == ["0% 0/100 it", "30% 30/100 it"]
+    # quiet: nothing at all; a TTY: the tqdm bar
+    out = io.StringIO()
+    p = Progress(10, file=out, quiet=True)
+    p.update(10)
+    p.close()
+    assert out.getvalue() == ""
+    out = io.StringIO()
+    with Progress(10, unit="frame", desc="demo", file=out, tty=True) as p:
+        p.update(10)
+    assert p.bar is not None and "\r" in out.getvalue() and "10/10" in out.getvalue()
+
+
+def test_sweep_progress_chunks():
+    """Fractions of a chunk never complete the sweep: the 100 % line comes with the last
+    chunk and names every chunk done."""
+    out = io.StringIO()
+    sp = SweepProgress(8, initial=3, desc="cosine_wave", chunks=3, chunks_done=1, file=out, interval=3600)
+    for _ in range(40):
+        sp.vehicles(5 / 40 * 1.0000001)        # round-off may overshoot a chunk's vehicles
+    assert sp.p.n < 8
+    sp.chunk_done({"diverged": np.zeros(5), "vehicle_steps": 100000})
+    sp.close()
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 2 and lines[0] == "cosine_wave: 38% 3/8 veh, elapsed 00:00; 1/3 chunks"
+    assert PROGRESS_LINE.match(lines[1]) and lines[1].startswith("cosine_wave: 100% 8/8 veh, ")
+    assert re.search(r"ETA 00:00; 2/3 chunks, [\d.]+ M vehicle-steps/s$", lines[1])
+
+
+def test_quiet_prints_the_plan_but_no_progress(reference, tmp_path, capsys):
+    done = tmp_path / "done"
+    shutil.copytree(reference, done)            # finished: nothing to simulate
+    assert cli.main(["sweep", *SWEEP, "--out", str(done)]) == 0      # SWEEP has --quiet
+    err = capsys.readouterr().err
+    assert "cosine_wave: sweep of ground.params.A = 0.2:0.5:4, initial.wheel_spin = 8,12 (grid)" in err
+    assert "8 vehicles in 3 chunk(s) of at most 3; memory: ~" in err and "crossing threshold: 4 m" in err
+    assert "(0 of 3 chunks run now, the rest were done)" in err
+    assert not PROGRESS_LINE.search(err), err
+    # without --quiet (stderr is not a TTY here): plain progress lines
+    assert cli.main(["sweep", *SWEEP[:-1], "--out", str(done)]) == 0
+    err = capsys.readouterr().err
+    assert "8 vehicles in 3 chunk(s)" in err
+    assert PROGRESS_LINE.findall(err) == ["cosine_wave: 100% 8/8 veh, elapsed 00:00; 3/3 chunks"], err
+    assert (done / "results.csv").read_bytes() == (reference / "results.csv").read_bytes()
 
 
 def test_rows_equal_single_runs(reference):
@@ -262,9 +430,16 @@ def test_resume_after_kill(reference, tmp_path):
     done = sorted(f.name for f in (out / "chunks").glob("chunk_*.npz"))
     assert 1 <= len(done) < 3, f"killed too late ({done}): the chunks are too fast on this machine"
     assert not (out / "results.csv").exists()
-    r = subprocess.run(_sweep_cmd(out), capture_output=True, text=True, cwd=ROOT)
+    # resumed without --quiet, stderr a pipe: plain progress lines from where it was
+    r = subprocess.run(_sweep_cmd(out, quiet=False), capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert f"({3 - len(done)} of 3 chunks run now" in r.stderr
+    lines = [m.group(0) for m in PROGRESS_LINE.finditer(r.stderr)]
+    assert len(lines) >= 2 and "\r" not in r.stderr, r.stderr
+    first = rf"cosine_wave: \d+% {3 * len(done)}/8 veh, elapsed 00:00; {len(done)}/3 chunks$"
+    assert re.match(first, lines[0]), lines
+    assert re.match(r"cosine_wave: 100% 8/8 veh, .*, ETA 00:00; 3/3 chunks, [\d.]+ M vehicle-steps/s$",
+                    lines[-1]), lines
     assert (out / "results.csv").read_text() == (reference / "results.csv").read_text()
 
 
@@ -303,7 +478,6 @@ def test_dask_local_cluster_matches_local(reference, tmp_path):
 
 def test_phase_plot_one_key_and_samples(tmp_path, cosine):
     from taichi_vehicle.sweep.plots import phase_plot
-    from taichi_vehicle.sweep.runner import metric_names
 
     for vary, kw in [(["initial.wheel_spin=log:1:30:6"], {}),
                      (["ground.params.A=0.1:0.5", "initial.wheel_spin=0:20"], {"samples": 20}),

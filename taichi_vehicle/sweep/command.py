@@ -12,8 +12,11 @@ from pathlib import Path
 
 from ..cli import add_common, prepare
 from ..scene import _suggest
-from .runner import estimate_text, make_plan, run_sweep, stored_identity, default_cross_x_text
+from .metrics import default_cross_x_text
+from .plan import estimate_text, make_plan
+from .runner import run_sweep
 from .spec import SAMPLERS, SweepError, resolve_spec, split_vary
+from .sweepdir import stored_identity
 
 
 def add_arguments(p) -> None:
@@ -40,7 +43,8 @@ def add_arguments(p) -> None:
     p.add_argument("--workers", type=int, default=None,
                    help="LocalCluster worker processes (default: CPU cores)")
     p.add_argument("--dry-run", action="store_true", help="print the plan and memory estimate only")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress (the plan and the final line are still printed)")
     add_common(p)
 
 

@@ -39,7 +39,7 @@ SWEEP_KEYS = {
 }
 SAMPLERS = ("random", "lhs")
 DEFAULT_CHUNK = 1024
-MAX_CHUNK = 32768          # keeps the simulator's record buffer >= 25 frames (see runner)
+MAX_CHUNK = 32768          # keeps the simulator's record buffer >= 25 frames (see plan.SLICE_FRAMES)
 # values that cannot be swept at all
 _REFUSED = {
     "run.vehicles": "the number of vehicles is the number of sweep points",
