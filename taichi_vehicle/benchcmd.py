@@ -1,4 +1,5 @@
-"""``taichi-vehicle bench``: runs ``tools/bench.py`` of the source checkout.
+"""``taichi-vehicle bench``: runs ``tools/bench.py`` of the source checkout (which imports
+its parts, ``tools/bench_*.py``, from its own folder).
 
 The benchmark and the NumPy reference live in ``tools/`` (next to the package, not
 inside it), so this command works from a source checkout or an editable install.
