@@ -14,7 +14,8 @@ import pytest
 import taichi_vehicle as tv
 from taichi_vehicle.builder import build_batch
 from taichi_vehicle.ground import numpy_function, parse_ground
-from taichi_vehicle.render import Options, Topology, count_frames, make_view, render_dir, surface_z
+from taichi_vehicle.render import (FrameRenderer, Options, Topology, clear_render, count_frames, make_view,
+                                   read_manifest, render_dir, surface_z)
 from taichi_vehicle.render.common import vehicle_colors
 from taichi_vehicle.render.ground_mesh import GroundMesh, ground_for
 
@@ -236,19 +237,145 @@ def test_cli_render(tmp_path, f32, ggui_problem):
     assert main(["render", str(tmp_path / "run"), "--quiet"]) == 2          # no points recorded
 
 
+def test_rerender_removes_only_what_it_wrote(tmp_path, f32):
+    """A second render into a folder removes the first's frames and video (listed in
+    render.json), never a user's file beside them; a render can skip the PNG frames."""
+    make_run(tmp_path, "cosine_wave", F=5)
+    opts = dict(size=(160, 120), backend="mpl", quiet=True)
+    st = render_dir(tmp_path, opts=Options(every=1, video="mp4", **opts))
+    assert st["frames"] == 5 and (tmp_path / "movie.mp4").exists()
+    m = read_manifest(tmp_path)
+    assert m["complete"] and m["frames"] == 5 and m["video"] == "movie.mp4"
+    assert m["settings"] == st["settings"] and st["settings"]["size"] == [160, 120]
+    mine = [tmp_path / "frames" / n for n in ("notes.txt", "frame_12.png", "frame_00001.png.bak")]
+    mine.append(tmp_path / "my_movie.mp4")
+    for f in mine:
+        f.write_text("a user's file")
+    st = render_dir(tmp_path, opts=Options(every=2, video="gif", **opts))
+    names = sorted(p.name for p in (tmp_path / "frames").glob("frame_*.png"))
+    assert names == ["frame_00000.png", "frame_00001.png", "frame_00002.png", "frame_12.png"]
+    assert not (tmp_path / "movie.mp4").exists() and count_frames(tmp_path / "movie.gif")[0] == 3
+    assert st["settings"]["every"] == 2 and st["settings"]["video"] == "gif"
+    assert all(f.read_text() == "a user's file" for f in mine)
+    # only the video: the frames go, frames/ stays for the user's files
+    st = render_dir(tmp_path, opts=Options(every=2, video="mp4", frames=False, **opts))
+    assert st["frames_dir"] is None and count_frames(tmp_path / "movie.mp4")[0] == 3
+    assert not list((tmp_path / "frames").glob("frame_000*.png")) and not (tmp_path / "movie.gif").exists()
+    assert read_manifest(tmp_path)["frames"] == 0
+    removed = clear_render(tmp_path)                       # what run (without --render) can call
+    assert {p.name for p in removed} == {"movie.mp4", "render.json"}
+    assert all(f.read_text() == "a user's file" for f in mine)
+    assert clear_render(tmp_path) == []
+    # a folder of ours alone: frames/ goes with them
+    make_run(tmp_path / "x", F=2)
+    render_dir(tmp_path / "x", opts=Options(video=None, **opts))
+    clear_render(tmp_path / "x")
+    assert not (tmp_path / "x" / "frames").exists() and not (tmp_path / "x" / "render.json").exists()
+
+
+def test_interrupted_and_old_renders_are_cleared(tmp_path, f32):
+    """A render that never finished (its manifest lists every frame before writing it) and a
+    folder rendered before manifests (frame_00000.png, 00001, ... without gaps)."""
+    scene, b, pts = make_run(tmp_path, F=3)
+    fr = FrameRenderer(tmp_path, scene.to_dict(), Topology.build(b.n_rim, b.springs()), b.ground_params, [0],
+                       pts[0], 0.04, Options(size=(96, 64), backend="mpl", quiet=True))
+    fr.frame(pts[0], 0.0)
+    fr.frame(pts[1], 0.04)
+    fr.close()                                             # given up: no finish()
+    m = read_manifest(tmp_path)
+    assert not m["complete"] and m["frames"] == 2 and m["video"] == "movie.mp4"
+    stray = tmp_path / "frames" / ".frame_00001.png.4242.tmp"
+    stray.write_bytes(b"half a frame")
+    (tmp_path / ".movie.partial.mp4").write_bytes(b"half a video")
+    keep = tmp_path / "frames" / ".frame_00001.png.user"
+    keep.write_text("mine")
+    clear_render(tmp_path)
+    left = sorted(p.name for p in tmp_path.rglob("*") if p.is_file())
+    assert left == [".frame_00001.png.user", "summary.json", "trajectory.npz"]
+    old = tmp_path / "old"
+    (old / "frames").mkdir(parents=True)
+    for n in ("frame_00000.png", "frame_00001.png", "frame_00003.png", "other.png"):
+        (old / "frames" / n).write_bytes(b"png")
+    (old / "movie.mp4").write_bytes(b"mp4")
+    clear_render(old)
+    assert sorted(p.name for p in old.rglob("*") if p.is_file()) == ["frame_00003.png", "movie.mp4", "other.png"]
+
+
+def test_write_error_is_raised(tmp_path, f32, monkeypatch):
+    """A frame the writer thread could not write fails the render (not silently)."""
+    import taichi_vehicle.render.session as session
+
+    make_run(tmp_path, F=4)
+
+    def broken(path, img):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(session, "save_png", broken)
+    with pytest.raises(RuntimeError, match="disk full"):
+        render_dir(tmp_path, opts=Options(size=(96, 64), backend="mpl", video=None, quiet=True))
+
+
+def test_output_permissions_follow_the_umask(tmp_path, f32):
+    """Frames, video and manifest get 0o666 & ~umask like any new file (not mkstemp's 0600)."""
+    make_run(tmp_path, F=2)
+    old = os.umask(0o027)
+    try:
+        render_dir(tmp_path, opts=Options(size=(96, 64), backend="mpl", video="mp4", quiet=True))
+    finally:
+        os.umask(old)
+    files = [*(tmp_path / "frames").glob("frame_*.png"), tmp_path / "movie.mp4", tmp_path / "render.json"]
+    assert len(files) == 4
+    assert {oct(f.stat().st_mode & 0o777) for f in files} == {oct(0o640)}
+    assert not [p for p in tmp_path.rglob(".*") if p.is_file()]     # no temporary file left
+
+
+def test_render_defaults():
+    """render DIR: every frame at 1280x720; run --render: every 2nd frame at 960x540."""
+    from taichi_vehicle.cli import build_parser
+    from taichi_vehicle.render.command import options_from_args
+
+    p = build_parser()
+    o = options_from_args(p.parse_args(["render", "somewhere"]))
+    assert (o.size, o.every, o.video, o.frames) == ((1280, 720), 1, "mp4", True)
+    o = options_from_args(p.parse_args(["run", "cosine_wave", "--render"]))
+    assert (o.size, o.every, o.video, o.frames) == ((960, 540), 2, "mp4", True)
+    o = options_from_args(p.parse_args(["run", "--render", "--render-every", "1", "--render-size", "1280x720",
+                                        "--render-frames", "none"]))
+    assert (o.size, o.every, o.frames) == ((1280, 720), 1, False)
+    with pytest.raises(ValueError):
+        options_from_args(p.parse_args(["render", "x", "--frames", "none", "--video", "none"]))
+    with pytest.raises(ValueError):
+        options_from_args(p.parse_args(["render", "x", "--every", "0"]))
+
+
 def test_run_render_live(tmp_path, ggui_problem):
-    """``run --render``: frames at every frame interval, a video, separate timings. Last in
-    this file: the command re-initialises Taichi."""
+    """``run --render``: by default every 2nd frame at 960x540 and a video in real time;
+    separate timings; a rerun into the same folder (every frame, smaller) leaves none of the
+    first's frames and keeps a user's file. Last in this file: the command re-initialises
+    Taichi."""
     from taichi_vehicle.cli import main
 
     out = tmp_path / "live"
-    rc = main(["run", "plain_ground", "--out", str(out), "--quiet", "--fp", "32",
-               "--set", "run.duration=0.06", "--render", "--render-size", "160x120",
-               "--render-backend", "mpl" if ggui_problem else "auto"])
-    assert rc == 0
-    assert len(list((out / "frames").glob("frame_*.png"))) == 4          # frame 0 and 3 more
-    assert count_frames(out / "movie.mp4") == (4, (160, 120))
+    be = ["--render-backend", "mpl" if ggui_problem else "auto"]
+    base = ["run", "plain_ground", "--out", str(out), "--quiet", "--fp", "32", "--render", *be]
+    assert main([*base, "--set", "run.duration=0.1"]) == 0             # 6 frames: 0, 2, 4 drawn
+    frames = sorted((out / "frames").glob("frame_*.png"))
+    assert [f.name for f in frames] == ["frame_00000.png", "frame_00001.png", "frame_00002.png"]
+    from PIL import Image
+    assert Image.open(frames[0]).size == (960, 540)
+    assert count_frames(out / "movie.mp4") == (3, (960, 540))
+    m = read_manifest(out)
+    assert m["complete"] and m["settings"]["every"] == 2 and m["settings"]["size"] == [960, 540]
+    assert m["settings"]["video_fps"] == pytest.approx(1 / (2 * 0.02))   # real time
+    assert m["settings"]["backend"] == ("mpl" if ggui_problem else "ggui")
     timings = json.loads((out / "summary.json").read_text())["timings_s"]
     assert timings["render"] > 0 and timings["physics"] > 0
     with np.load(out / "trajectory.npz") as z:
-        assert z["points"].shape[0] == 4
+        assert z["points"].shape[0] == 6
+    (out / "frames" / "keep.txt").write_text("mine")
+    rc = main([*base, "--set", "run.duration=0.06", "--render-every", "1", "--render-size", "160x120",
+               "--render-video", "none"])
+    assert rc == 0
+    assert len(list((out / "frames").glob("frame_*.png"))) == 4          # frame 0 and 3 more
+    assert Image.open(out / "frames" / "frame_00002.png").size == (160, 120)
+    assert not (out / "movie.mp4").exists() and (out / "frames" / "keep.txt").read_text() == "mine"

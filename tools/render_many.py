@@ -2,6 +2,7 @@
 
     python tools/render_many.py [--scene cosine_wave] [--vehicles 16] [--spin 4 24]
         [--out runs/sweep_render] [--size 1280x720] [--camera follow] [--every 1] [--backend auto]
+        [--video mp4|gif|none] [--frames png|none] [--duration S]
 
 Builds ``tv.Simulator(scene, n_vehicles=N, per_vehicle={"initial.wheel_spin": linspace,
 "initial.position": lanes})`` (the lanes are 3 m apart in y; the bundled grounds other than
@@ -37,6 +38,7 @@ def main(argv=None) -> int:
     p.add_argument("--camera", default="follow", choices=("follow", "fixed", "top"))
     p.add_argument("--every", type=int, default=1)
     p.add_argument("--video", default="mp4", choices=("mp4", "gif", "none"))
+    p.add_argument("--frames", default="png", choices=("png", "none"), help="PNG frames, or only the video")
     p.add_argument("--backend", default="auto", choices=("auto", "ggui", "mpl"))
     p.add_argument("--duration", type=float, default=None, help="override run.duration, s")
     a = p.parse_args(argv)
@@ -60,13 +62,17 @@ def main(argv=None) -> int:
     flat = pts.reshape(-1, 3)
     flat = flat[np.isfinite(flat).all(1)]
     opts = Options(size=parse_size(a.size), camera=a.camera, every=a.every,
-                   video=None if a.video == "none" else a.video, backend=a.backend)
+                   video=None if a.video == "none" else a.video, backend=a.backend, frames=a.frames == "png")
     fr = FrameRenderer(a.out, scene.to_dict(), Topology.build(sim.n_rim, sim.batch.springs()),
                        sim.batch.ground_params, np.arange(n), pts[0], rec.dt_frame, opts,
                        region=(flat.min(0), flat.max(0)), color_values=spin,
                        color_label="wheel spin (rad/s)", label=a.scene)
-    for f in range(0, rec.n_frames, opts.every):
-        fr.frame(pts[f], float(arr["t"][f]))
+    try:
+        for f in range(0, rec.n_frames, opts.every):
+            fr.frame(pts[f], float(arr["t"][f]))
+    except BaseException:
+        fr.close()
+        raise
     fr.finish()
     return 0
 

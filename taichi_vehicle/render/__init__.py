@@ -6,12 +6,13 @@
 See ``docs/RENDERING.md``. Nothing here initialises Taichi at import.
 """
 
-from .command import LiveRenderer, live_renderer, render_dir
+from .command import LiveRenderer, live_options, live_renderer, render_dir
 from .common import Topology, View, make_view, parse_size, vehicle_colors
 from .ground_mesh import GroundMesh, surface_z
-from .session import FrameRenderer, Options, make_backend
+from .outputs import clear_render, read_manifest
+from .session import LIVE_DEFAULTS, FrameRenderer, Options, make_backend
 from .video import VideoWriter, count_frames
 
-__all__ = ["FrameRenderer", "GroundMesh", "LiveRenderer", "Options", "Topology", "VideoWriter", "View",
-           "count_frames", "live_renderer", "make_backend", "make_view", "parse_size", "render_dir",
-           "surface_z", "vehicle_colors"]
+__all__ = ["FrameRenderer", "GroundMesh", "LIVE_DEFAULTS", "LiveRenderer", "Options", "Topology", "VideoWriter",
+           "View", "clear_render", "count_frames", "live_options", "live_renderer", "make_backend", "make_view",
+           "parse_size", "read_manifest", "render_dir", "surface_z", "vehicle_colors"]

@@ -1,8 +1,13 @@
 """``taichi-vehicle render DIR`` and the ``--render`` options of ``taichi-vehicle run``.
 
     taichi-vehicle render DIR [--every K] [--vehicles 0,5,9 | --all] [--size 1280x720]
-        [--camera follow|fixed|top] [--video mp4|gif|none] [--backend auto|ggui|mpl]
+        [--camera follow|fixed|top] [--video mp4|gif|none] [--frames png|none] [--backend auto|ggui|mpl]
     taichi-vehicle run SCENE --render [--render-every K] [--render-vehicles 0,5 | --render-all] ...
+
+``render DIR`` defaults to every frame at 1280x720; ``run --render`` to every 2nd frame at
+960x540 (the video still plays in real time, at half the frame rate), so that rendering on a
+CPU (software Vulkan) does not take several times the physics. What was used is in the
+returned summary's ``settings`` and in ``DIR/render.json``.
 """
 
 from __future__ import annotations
@@ -10,32 +15,47 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from .common import Topology, parse_size
-from .session import BACKENDS, CAMERAS, FrameRenderer, Options
+from .session import BACKENDS, CAMERAS, LIVE_DEFAULTS, FrameRenderer, Options
 
 
-def _options(p, prefix: str, dest: str = "render_") -> None:
-    """The render options, named ``--{prefix}every`` etc. with dests ``render_every`` etc."""
+def _options(p, prefix: str, dest: str = "render_", defaults: Options | None = None) -> None:
+    """The render options, named ``--{prefix}every`` etc. with dests ``render_every`` etc.;
+    ``defaults``: the Options whose values are the defaults (``Options()`` for ``render DIR``,
+    :func:`live_options` for ``run --render``)."""
+    d = defaults or Options()
+    size = f"{d.size[0]}x{d.size[1]}"
     a = lambda name, **kw: p.add_argument(f"--{prefix}{name}", dest=dest + name.replace("-", "_"), **kw)  # noqa: E731
-    a("every", type=int, default=1, metavar="K", help="render every K-th frame (default 1)")
+    a("every", type=int, default=d.every, metavar="K",
+      help=f"render every K-th frame (default {d.every}; 1: every frame)")
     g = p.add_mutually_exclusive_group()
     g.add_argument(f"--{prefix}vehicles", dest=dest + "vehicles", default=None, metavar="0,5,9",
                    help="vehicles to draw (default: vehicle 0)")
     g.add_argument(f"--{prefix}all", dest=dest + "all", action="store_true",
                    help="draw every vehicle of the batch, each in its own colour")
-    a("size", default="1280x720", metavar="WxH", help="frame size in pixels (default 1280x720)")
-    a("camera", choices=CAMERAS, default="follow",
+    a("size", default=size, metavar="WxH", help=f"frame size in pixels (default {size})")
+    a("camera", choices=CAMERAS, default=d.camera,
       help="follow the drawn vehicles, a fixed view of the whole run, or a top view (default follow)")
-    a("video", choices=("mp4", "gif", "none"), default="mp4", help="video written beside the frames")
-    a("backend", choices=BACKENDS, default="auto",
+    a("video", choices=("mp4", "gif", "none"), default=d.video or "none",
+      help=f"video written beside the frames (default {d.video or 'none'})")
+    a("frames", choices=("png", "none"), default="png" if d.frames else "none",
+      help="PNG frames in frames/, or none (only the video; faster) (default png)")
+    a("backend", choices=BACKENDS, default=d.backend,
       help="ggui (Taichi, Vulkan), mpl (matplotlib) or auto: ggui where Vulkan works, else mpl")
-    a("fps", type=float, default=None, metavar="FPS", help="video frame rate (default: real time, at most 60)")
+    a("fps", type=float, default=None, metavar="FPS",
+      help="video frame rate (default: real time, 1 / (frame interval x K), at most 60)")
     a("color-by", default=None, metavar="PARAM",
       help="colour the vehicles by a ground parameter, e.g. A (default: one colour each)")
+
+
+def live_options() -> Options:
+    """``run --render``'s defaults: :data:`~.session.LIVE_DEFAULTS` over ``Options()``."""
+    return replace(Options(), **LIVE_DEFAULTS)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -48,14 +68,22 @@ def add_live_arguments(p: argparse.ArgumentParser) -> None:
     """``run``'s options: --render and the render options prefixed with ``render-``."""
     p.add_argument("--render", action="store_true",
                    help="render frames and a video while running (see the render-* options)")
-    _options(p, "render-")
+    _options(p, "render-", defaults=live_options())
 
 
 def options_from_args(args) -> Options:
     video = args.render_video
+    if int(args.render_every) < 1:
+        raise ValueError(f"every {args.render_every}: must be 1 or more")
+    if args.render_fps is not None and not args.render_fps > 0:
+        raise ValueError(f"fps {args.render_fps}: must be positive")
+    frames = getattr(args, "render_frames", "png") != "none"
+    if not frames and video == "none":
+        raise ValueError("--frames none with --video none: nothing would be written")
     return Options(size=parse_size(args.render_size), camera=args.render_camera,
-                   every=max(1, int(args.render_every)), video=None if video == "none" else video,
-                   backend=args.render_backend, fps=args.render_fps, quiet=getattr(args, "quiet", False))
+                   every=int(args.render_every), video=None if video == "none" else video,
+                   backend=args.render_backend, fps=args.render_fps, quiet=getattr(args, "quiet", False),
+                   frames=frames)
 
 
 def choose_vehicles(args, n: int) -> np.ndarray:
@@ -110,9 +138,13 @@ def render_dir(run_dir, vehicles=None, opts: Options | None = None, color_by: st
                        color_values=color_values(color_by, scene, gp), color_label=color_by)
     from tqdm import tqdm
 
-    for f in tqdm(frames, unit="frame", desc=f"render {run_dir.name}", disable=opts.quiet or None,
-                  file=sys.stderr):
-        fr.frame(pts[f], float(t[f]))
+    try:
+        for f in tqdm(frames, unit="frame", desc=f"render {run_dir.name}", disable=opts.quiet or None,
+                      file=sys.stderr):
+            fr.frame(pts[f], float(t[f]))
+    except BaseException:
+        fr.close()
+        raise
     return fr.finish()
 
 
@@ -167,6 +199,8 @@ class LiveRenderer:
         self.fr.frame(pts, records.t0 + records.dt_frame * index)
 
     def finish(self) -> dict:
+        """The :meth:`FrameRenderer.finish` summary: frames, video, ``settings`` (size,
+        every, camera, backend, vehicles, video fps ...) and timings."""
         if self.stats is None:
             self.stats = self.fr.finish()
         return self.stats

@@ -1,12 +1,17 @@
 """One rendering: the chosen vehicles, ground mesh, camera, backend, PNG frames and video.
 
 :class:`FrameRenderer` takes one frame at a time (all B vehicles' points) so that a
-finished run (``render DIR``) and a running one (``run --render``) go the same way.
+finished run (``render DIR``) and a running one (``run --render``) go the same way. Frames
+are drawn in the calling thread and written (PNG, video) by one background thread, in
+order, at most a few frames behind, so that PNG and H.264 encoding overlap the next frame's
+drawing (and the physics of a live run).
 """
 
 from __future__ import annotations
 
+import queue
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,7 +20,8 @@ import numpy as np
 
 from .common import Topology, make_view, stamp, valid_vehicles, vehicle_colors
 from .ground_mesh import ground_for
-from .video import VideoWriter, save_png
+from .outputs import FRAME_PATTERN, FRAMES_DIR, MANIFEST, clear_render, frame_name, write_manifest
+from .video import PNG_COMPRESS_LEVEL, VideoWriter, save_png
 
 BACKENDS = ("auto", "ggui", "mpl")
 CAMERAS = ("follow", "fixed", "top")
@@ -24,6 +30,10 @@ MAX_VERTICES = {"ggui": 40000, "mpl": 2500}   # ground grid size of each backend
 
 @dataclass
 class Options:
+    """Render settings. The defaults are ``render DIR``'s; ``run --render`` has its own
+    (:data:`LIVE_DEFAULTS`: a smaller frame and every 2nd frame, so rendering does not
+    dominate the run)."""
+
     size: tuple = (1280, 720)
     camera: str = "follow"
     every: int = 1
@@ -31,6 +41,12 @@ class Options:
     backend: str = "auto"
     fps: float | None = None        # default: real time (1 / (frame interval * every))
     quiet: bool = False
+    frames: bool = True             # write the PNG frames (False: only the video)
+
+
+# ``run --render``'s defaults, where they differ from Options' (``render DIR``'s)
+LIVE_DEFAULTS = {"size": (960, 540), "every": 2}
+WRITE_QUEUE = 4                     # frames the writer thread may be behind
 
 
 def taichi_ready() -> bool:
@@ -87,10 +103,13 @@ class FrameRenderer:
         self.vehicles = np.asarray(vehicles, dtype=int)
         self.topo = topo
         self.label = label
-        self.frames_dir = self.out / "frames"
-        self.frames_dir.mkdir(parents=True, exist_ok=True)
-        for old in self.frames_dir.glob("frame_*.png"):      # frames of an earlier render
-            old.unlink()
+        self.frames_dir = self.out / FRAMES_DIR
+        if not opts.frames and not opts.video:
+            raise ValueError("nothing to write: no PNG frames and no video")
+        self.out.mkdir(parents=True, exist_ok=True)
+        clear_render(self.out)          # exactly what an earlier render here wrote (render.json)
+        if opts.frames:
+            self.frames_dir.mkdir(parents=True, exist_ok=True)
         B = len(self.vehicles)
         cv = None if color_values is None else np.asarray(color_values, dtype=float)[self.vehicles]
         colors = vehicle_colors(B, cv)
@@ -123,11 +142,57 @@ class FrameRenderer:
             raise
         self.mesh = self.renderer.mesh
         self.n_written = 0
-        self.render_s = 0.0
-        self.write_s = 0.0
+        self.render_s = 0.0             # drawing, in this thread
+        self.write_s = 0.0              # PNG and video writing, in the writer thread
+        self.wait_s = 0.0               # this thread waiting for the writer
+        self.settings = {
+            "size": [int(v) for v in opts.size], "every": every, "camera": opts.camera,
+            "backend": self.backend, "backend_requested": opts.backend,
+            "vehicles": [int(v) for v in self.vehicles], "color_by": self.colorbar[0] if self.colorbar else None,
+            "frames": "png" if opts.frames else None, "png_compress_level": PNG_COMPRESS_LEVEL,
+            "video": opts.video, "video_fps": self.fps, "frame_interval_s": float(dt_frame),
+        }
+        self._video_name = self.video.path.name if self.video is not None else None
+        self._manifest(complete=False)
+        self._queue: queue.Queue = queue.Queue(maxsize=WRITE_QUEUE)
+        self._error: BaseException | None = None
+        self._writer = threading.Thread(target=self._write_loop, name="taichi-vehicle-render-writer", daemon=True)
+        self._writer.start()
+        self._finished = None
+        self._closed = False
         if self.live and opts.camera == "fixed":
             # the fixed camera of a live run frames the start with room to move along x
             self.region = (self.region[0] - [5.0, 2.0, 0.0], self.region[1] + [5.0, 2.0, 0.0])
+
+    def _manifest(self, complete: bool, video=None) -> None:
+        """Record (before writing them) the files this render writes, so the next render
+        into this folder removes exactly those (:func:`~.outputs.clear_render`)."""
+        write_manifest(self.out, {
+            "complete": complete, "frames_dir": FRAMES_DIR, "frame_pattern": FRAME_PATTERN,
+            "frames": self.n_written if self.opts.frames else 0,
+            "video": video if complete else self._video_name, "settings": self.settings})
+
+    def _write_loop(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self._error is not None:       # after a failure: drain, so frame() never blocks
+                continue
+            path, img = item
+            t0 = time.perf_counter()
+            try:
+                if path is not None:
+                    save_png(path, img)
+                if self.video is not None:
+                    self.video.append(img)
+            except BaseException as exc:      # noqa: BLE001 - raised again in frame()/finish()
+                self._error = exc
+            self.write_s += time.perf_counter() - t0
+
+    def _raise_write_error(self) -> None:
+        if self._error is not None:
+            raise RuntimeError(f"writing frames into {self.out} failed: {self._error}") from self._error
 
     def _say(self, msg):
         if not self.opts.quiet:
@@ -161,34 +226,75 @@ class FrameRenderer:
         self.render_s += time.perf_counter() - t0
         return img
 
-    def frame(self, points: np.ndarray, t: float) -> Path:
-        """Render and write the next frame (PNG, and the video)."""
+    def frame(self, points: np.ndarray, t: float) -> Path | None:
+        """Render the next frame and hand it to the writer (PNG, and the video); the PNG's
+        path (written by the time :meth:`finish` returns), or None without PNG frames."""
+        self._raise_write_error()
         img = self.render(points, t)
-        t0 = time.perf_counter()
-        path = self.frames_dir / f"frame_{self.n_written:05d}.png"
-        save_png(path, img)
-        if self.video is not None:
-            self.video.append(img)
+        path = self.frames_dir / frame_name(self.n_written) if self.opts.frames else None
         self.n_written += 1
-        self.write_s += time.perf_counter() - t0
+        if path is not None:
+            self._manifest(complete=False)      # listed before it is written
+        t0 = time.perf_counter()
+        self._queue.put((path, img))
+        self.wait_s += time.perf_counter() - t0
         return path
 
+    def _stop_writer(self) -> None:
+        if self._writer.is_alive():
+            self._queue.put(None)
+            self._writer.join()
+
     def finish(self) -> dict:
-        """Close the video; a summary of what was written and how fast."""
+        """Wait for the writer, close the video; a summary of what was written, with which
+        settings (``settings``) and how fast. Safe to call twice (returns the same)."""
+        if self._finished is not None:
+            return self._finished
+        if self._closed:
+            raise RuntimeError("this render was closed (given up) before it finished")
         t0 = time.perf_counter()
-        video = self.video.close() if self.video is not None else None
-        self.write_s += time.perf_counter() - t0
-        self.renderer.close()
-        total = self.render_s + self.write_s
-        stats = {"backend": self.backend, "frames": self.n_written, "frames_dir": str(self.frames_dir),
-                 "video": str(video) if video else None, "render_s": self.render_s,
-                 "write_s": self.write_s,
-                 "fps": self.n_written / total if total > 0 else float("nan"),
-                 "render_fps": self.n_written / self.render_s if self.render_s > 0 else float("nan")}
-        self._say(f"rendered {self.n_written} frames ({self.backend}, {self.opts.size[0]}x{self.opts.size[1]}) "
-                  f"at {stats['fps']:.1f} frames/s ({stats['render_fps']:.1f} drawing only) into "
-                  f"{self.frames_dir}" + (f" and {video}" if video else ""))
+        try:
+            self._stop_writer()
+            video = self.video.close() if self.video is not None else None
+        finally:
+            self._closed = True
+            self.renderer.close()
+        self.wait_s += time.perf_counter() - t0
+        self._raise_write_error()
+        self._manifest(complete=True, video=video.name if video else None)
+        busy = self.render_s + self.wait_s      # this thread's time in frame() and finish()
+        stats = {"backend": self.backend, "frames": self.n_written,
+                 "frames_dir": str(self.frames_dir) if self.opts.frames else None,
+                 "video": str(video) if video else None, "manifest": str(self.out / MANIFEST),
+                 "settings": dict(self.settings),
+                 "render_s": self.render_s, "write_s": self.write_s, "wait_s": self.wait_s,
+                 "fps": self.n_written / busy if busy > 0 else None,
+                 "render_fps": self.n_written / self.render_s if self.render_s > 0 else None}
+        W, H = self.opts.size
+        where = " and ".join(str(v) for v in (stats["frames_dir"], video) if v)
+        K = self.settings["every"]
+        self._say(f"rendered {self.n_written} frames ({self.backend}, {W}x{H}, "
+                  f"{'every frame' if K == 1 else f'1 frame in {K}'}"
+                  + (f", video at {self.fps:g} frames/s" if video else "")
+                  + f") at {stats['fps'] or 0:.1f} frames/s ({stats['render_fps'] or 0:.1f} drawing only) into {where}")
+        self._finished = stats
         return stats
+
+    def close(self) -> None:
+        """Give up without finishing (an error elsewhere): stop the writer, close the video
+        (what was written of it), free the window; best effort, raises nothing. The frames
+        written so far stay, listed in ``render.json`` (``complete: false``)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._stop_writer()
+            if self.video is not None:
+                self.video.close()
+        except Exception:  # noqa: BLE001 - called while another error propagates
+            pass
+        finally:
+            self.renderer.close()
 
 
 def _bbox(points: np.ndarray):

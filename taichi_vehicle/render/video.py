@@ -16,6 +16,13 @@ import numpy as np
 FORMATS = ("mp4", "gif")
 
 
+def video_partial(path) -> Path:
+    """Where the video ``path`` is written until it is complete (``.movie.partial.mp4``: the
+    extension tells ffmpeg the container)."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}.partial{path.suffix}")
+
+
 class VideoWriter:
     def __init__(self, path, fps: float, kind: str = "mp4"):
         if kind not in FORMATS:
@@ -28,7 +35,7 @@ class VideoWriter:
         self.path = Path(path)
         self.kind = kind
         self.fps = float(fps)
-        self.tmp = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
+        self.tmp = video_partial(self.path)
         self.n_frames = 0
         self.size = None
         if kind == "mp4":
@@ -57,15 +64,46 @@ class VideoWriter:
         return self.path
 
 
-def save_png(path, img: np.ndarray) -> None:
+PNG_COMPRESS_LEVEL = 1      # zlib level: 1 is ~2x faster than Pillow's default 6, ~35 % larger
+
+
+def partial_name(path) -> Path:
+    """The temporary name a file of this module is written under before it is renamed:
+    ``.NAME.<pid>.tmp`` beside it (hidden, and recognisably this module's)."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+def _replace_into(path, write) -> None:
+    """``write(tmp)`` a temporary file beside ``path``, then rename it onto ``path``.
+
+    The temporary file is created with a plain ``open`` (not ``mkstemp``, whose files are
+    0600), so the file gets the permissions of any new file: ``0o666 & ~umask``."""
+    path = Path(path)
+    tmp = partial_name(path)
+    tmp.unlink(missing_ok=True)         # a stale one would keep its mode
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def save_png(path, img: np.ndarray, compress_level: int = PNG_COMPRESS_LEVEL) -> None:
     """Write ``img`` (H, W, 3) uint8 as a PNG (via a temporary file, renamed)."""
     from PIL import Image
 
-    from ..io import atomic_path
+    def write(tmp):
+        with open(tmp, "wb") as f:
+            Image.fromarray(img).save(f, format="PNG", compress_level=compress_level)
 
-    with atomic_path(path, ".png") as tmp:
-        Image.fromarray(img).save(tmp, format="PNG", compress_level=1)
-        os.chmod(tmp, 0o644)          # mkstemp's 0600 would hide the frames from other users
+    _replace_into(path, write)
+
+
+def save_text(path, text: str) -> None:
+    """Write a small text file (via a temporary file, renamed)."""
+    _replace_into(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def count_frames(path) -> tuple[int, tuple[int, int]]:
