@@ -8,6 +8,14 @@ x = +hl, +hl, -hl, -hl; y = -hw, +hw, -hw, +hw), 4 is the body.
 Points: wheel w's rim points are ``w*n_rim + r``; the body's 8 axle points follow,
 wheel w's two axle ends being ``4*n_rim + 2*w`` (y - half_axle) and ``+ 1`` (y + half_axle).
 Springs: each rim point to both axle points of its wheel.
+
+Wheel roles are data: ``wheel_driven``, ``wheel_steered`` and ``wheel_braked`` (B, 4) masks
+(front wheels steered, ``vehicle.driven`` driven, all braked), so another layout changes
+the Model, not the kernel. Steered wheels turn about the body's z axis through their centre
+(``kingpin``). Controls are piecewise-linear schedules (``schedule_t``, ``schedule_v``).
+
+Initial placement (``initial.place_on_ground``, the start-below-ground check) is in
+:mod:`taichi_vehicle.placement`.
 """
 
 from __future__ import annotations
@@ -21,6 +29,10 @@ from .scene import SCHEMA, Key, Scene, SceneError
 N_WHEELS = 4
 N_GROUPS = 5
 BODY = 4
+CONTROLS = ("throttle", "brake", "steer")        # rows of the control schedules
+CONTROL_RANGE = {"throttle": (-1.0, 1.0), "brake": (0.0, 1.0), "steer": (-1.0, 1.0)}
+FRONT, REAR = (0, 1), (2, 3)
+DRIVEN = {"rear": REAR, "front": FRONT, "all": (0, 1, 2, 3)}
 WHEEL_SIGNS = np.array([[1, -1], [1, 1], [-1, -1], [-1, 1]], dtype=float)  # (x, y) corner signs
 
 
@@ -56,6 +68,22 @@ class Batch:
     wheel_torque: np.ndarray     # (B, 4)
     drive_mode: np.ndarray       # (B,) int: 0 axle, 1 external_world_y
     values: dict = field(default_factory=dict)  # the per-vehicle value arrays used, by dotted key
+    # (B,) vertical shift applied to initial.position by initial.place_on_ground (0 without it)
+    placement_shift: np.ndarray | None = None
+    # driving: wheel roles and limits (Model), schedules (Control)
+    wheel_driven: np.ndarray | None = None    # (B, 4) 1 where throttle drives the wheel
+    wheel_steered: np.ndarray | None = None   # (B, 4) 1 where the wheel steers
+    wheel_braked: np.ndarray | None = None    # (B, 4) 1 where the wheel brakes
+    kingpin: np.ndarray | None = None         # (B, 4, 3) body-frame wheel centre (steering axis)
+    wheelbase: np.ndarray | None = None       # (B,) front to rear axle, for Ackermann
+    max_drive_torque: np.ndarray | None = None  # (B,) N m per driven wheel at throttle 1
+    max_wheel_speed: np.ndarray | None = None   # (B,) rad/s, 0: no motor limit
+    max_brake_torque: np.ndarray | None = None  # (B,) N m per braked wheel at brake 1
+    max_steer_angle: np.ndarray | None = None   # (B,) rad at steer 1
+    steer_rate: np.ndarray | None = None        # (B,) rad/s
+    ackermann: np.ndarray | None = None         # (B,) 1: Ackermann geometry
+    schedule_t: np.ndarray | None = None      # (B, 3, K) knot times of throttle, brake, steer
+    schedule_v: np.ndarray | None = None      # (B, 3, K) knot values
 
     @property
     def n_points(self) -> int:
@@ -80,6 +108,13 @@ class Batch:
         """(B, n_points, 3) body-frame offset of every point from its group's COM."""
         B = self.n_vehicles
         return np.concatenate([self.rim_offset.reshape(B, -1, 3), self.axle_offset], axis=1)
+
+    def point_positions(self) -> np.ndarray:
+        """(B, n_points, 3) initial world position of every point: x + R offset of its group."""
+        B = self.n_vehicles
+        rim = self.x[:, :4, None] + self.rim_offset @ np.swapaxes(self.R[:, :4], -1, -2)
+        axle = self.x[:, BODY, None] + self.axle_offset @ np.swapaxes(self.R[:, BODY], -1, -2)
+        return np.concatenate([rim.reshape(B, -1, 3), axle], axis=1)
 
 
 def rotation(axis: int, deg: np.ndarray) -> np.ndarray:
@@ -116,6 +151,9 @@ def resolve_values(scene: Scene, n: int, per_vehicle: dict | None) -> dict:
         sec, _, name = key.partition(".")
         spec = Key("float", 0.0) if name.startswith("params.") else SCHEMA[sec][name]
         default = scene[key]
+        if spec.kind == "schedule":
+            out[key] = _schedule_values(key, default, per_vehicle.pop(key, None), n, spec)
+            continue
         if spec.kind == "spin":
             shape = (3,) if isinstance(default, tuple) or np.ndim(per_vehicle.get(key, 0.0)) == 2 else ()
         else:
@@ -148,6 +186,46 @@ def resolve_values(scene: Scene, n: int, per_vehicle: dict | None) -> dict:
         raise SceneError(f"per-vehicle key {k!r} cannot vary per vehicle{_suggest(k, allowed)}; "
                          f"keys that can: {', '.join(allowed)}")
     return out
+
+
+def _schedule_values(key: str, default, given, n: int, spec: Key) -> dict:
+    """``{"t": (K,), "value": (B, K)}`` of a control: the scene's schedule (or constant), the
+    values optionally given per vehicle as (B,) constants or (B, K) knot values."""
+    t = np.asarray(default["t"] if isinstance(default, dict) else [0.0], dtype=float)
+    base = np.asarray(default["value"] if isinstance(default, dict) else [default], dtype=float)
+    if given is None:
+        vals = np.broadcast_to(base, (n, t.size)).copy()
+    else:
+        arr = np.asarray(given, dtype=float)
+        if arr.shape == (n,):
+            arr = np.repeat(arr[:, None], t.size, axis=1)
+        if arr.shape != (n, t.size):
+            raise SceneError(f"per-vehicle {key}: expected shape ({n},) or ({n}, {t.size}) (one "
+                             f"value per knot of the scene's schedule), got {arr.shape}")
+        vals = arr
+    lo, hi = spec.lo, spec.hi
+    bad = ~np.isfinite(vals) | (vals < lo) | (vals > hi)
+    if bad.any():
+        i = int(np.argwhere(bad)[0][0])
+        raise SceneError(f"per-vehicle {key}: vehicle {i} has {vals[i]!r}, must be {spec.range_text()}")
+    return {"t": t, "value": vals}
+
+
+def control_schedules(val: dict, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(B, 3, K) knot times and values of throttle, brake and steer with each vehicle's
+    delay and scale applied (values clipped to the control's range); shorter schedules are
+    padded by repeating their last knot."""
+    K = max(val[f"control.{c}"]["t"].size for c in CONTROLS)
+    T = np.empty((n, 3, K))
+    Vv = np.empty((n, 3, K))
+    for i, c in enumerate(CONTROLS):
+        sch = val[f"control.{c}"]
+        k = sch["t"].size
+        t = sch["t"][None, :] + val[f"control.{c}_delay"][:, None]
+        v = np.clip(sch["value"] * val[f"control.{c}_scale"][:, None], *CONTROL_RANGE[c])
+        T[:, i, :k], Vv[:, i, :k] = t, v
+        T[:, i, k:], Vv[:, i, k:] = t[:, -1:], v[:, -1:]
+    return T, Vv
 
 
 def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict | None = None) -> Batch:
@@ -211,7 +289,12 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
     P = len(expr.param_names)
     gp = np.stack([V(f"ground.params.{p}") for p in expr.param_names], axis=1) if P else np.zeros((B, 1))
     drive = {"axle": 0, "external_world_y": 1}[scene["control.drive"]]
-    return Batch(
+    roles = np.zeros((3, B, 4))
+    roles[0][:, list(DRIVEN[scene["vehicle.driven"]])] = 1.0
+    roles[1][:, list(FRONT)] = 1.0
+    roles[2][:] = 1.0
+    sched_t, sched_v = control_schedules(val, B)
+    batch = Batch(
         n_vehicles=B, n_rim=n_rim, rim_offset=rim_offset, rim_mass=rim_mass,
         axle_offset=axle_offset, axle_mass=axle_mass, axle_axis=axle_axis, spring_rest=spring_rest,
         spring_stiffness=V("vehicle.spring_stiffness"), spring_damping=V("vehicle.spring_damping"),
@@ -220,5 +303,19 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
         ground_damping=V("ground.damping"), ground_friction_reg=V("ground.friction_reg"),
         gravity=V("vehicle.gravity"), max_speed=V("run.max_speed"),
         x=x, v=v, L=L, R=R, wheel_torque=V("control.wheel_torque"),
-        drive_mode=np.full(B, drive, dtype=np.int32), values=val,
+        drive_mode=np.full(B, drive, dtype=np.int32), values=val, placement_shift=np.zeros(B),
+        wheel_driven=roles[0], wheel_steered=roles[1], wheel_braked=roles[2],
+        kingpin=wheel_com_body, wheelbase=2.0 * hl,
+        max_drive_torque=V("vehicle.max_drive_torque"), max_wheel_speed=V("vehicle.max_wheel_speed"),
+        max_brake_torque=V("vehicle.max_brake_torque"),
+        max_steer_angle=np.radians(V("vehicle.max_steer_angle")),
+        steer_rate=np.radians(V("vehicle.steer_rate")),
+        ackermann=np.full(B, float(scene["vehicle.ackermann"])),
+        schedule_t=sched_t, schedule_v=sched_v,
     )
+    if scene["initial.place_on_ground"]:
+        from .placement import ground_contact_shift
+        shift = ground_contact_shift(batch, scene)
+        batch.x[:, :, 2] += shift[:, None]
+        batch.placement_shift = shift
+    return batch

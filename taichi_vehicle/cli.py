@@ -1,4 +1,4 @@
-"""The command line: ``taichi-vehicle run|sweep|render|bench`` (also ``python -m taichi_vehicle``)."""
+"""The command line: taichi-vehicle run, sweep, render and bench (also python -m taichi_vehicle)."""
 
 from __future__ import annotations
 
@@ -10,22 +10,44 @@ from pathlib import Path
 
 import numpy as np
 
-from .scene import SceneError
+from .scene import SCENES_DIR, SceneError
+
+DESCRIPTION = ("Simulate many spring-and-rigid-body vehicles on implicit grounds, in Taichi "
+               "kernels on the CPU. With no command, 'run' is meant: taichi-vehicle SCENE runs "
+               "a scene. 'taichi-vehicle COMMAND --help' describes each command.")
 
 # subcommand -> module providing add_arguments(parser) and main(args) -> int
 COMMANDS = {
-    "run": ("taichi_vehicle.cli", "run a scene and write trajectory.npz, summary.json, speed.png"),
+    "run": ("taichi_vehicle.cli", "run a scene and write trajectory.npz, summary.json, speed.png, path.png"),
     "sweep": ("taichi_vehicle.sweep.command", "run a parameter sweep as one batch of vehicles"),
     "render": ("taichi_vehicle.render.command", "render a finished run into PNG frames and a video"),
     "bench": ("taichi_vehicle.benchcmd", "throughput benchmark (tools/bench.py)"),
 }
 
 
+def positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v}: must be 1 or more")
+    return v
+
+
+def bundled_scenes() -> list[str]:
+    return sorted(p.stem for p in SCENES_DIR.glob("*.toml"))
+
+
 def add_common(p: argparse.ArgumentParser) -> None:
     """Options shared by the commands that simulate."""
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scene value, e.g. --set ground.friction=0.9 (repeatable)")
-    p.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu", help="Taichi backend")
+    p.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu",
+                   help="Taichi backend (cuda without a GPU falls back to the CPU, and says so; "
+                        "vulkan: float32 only)")
+    p.add_argument("--threads", type=positive_int, default=None, metavar="N",
+                   help="CPU threads Taichi may use (default: one per core)")
     p.add_argument("--fp", choices=("32", "64"), default=None,
                    help="float precision (default: the scene's run.precision)")
     p.add_argument("--fast-math", action="store_true",
@@ -38,9 +60,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scene", nargs="?", default=None,
                    help="scene file or bundled scene name (default: plain_ground)")
     p.add_argument("--out", default=None, help="output folder (default: runs/<scene name>)")
-    p.add_argument("--vehicles", type=int, default=None, help="number of vehicles (replicated)")
+    p.add_argument("--vehicles", type=positive_int, default=None, help="number of vehicles (replicated)")
     p.add_argument("--points", action="store_true", help="also record every point at every frame")
-    p.add_argument("--lanes", type=int, default=None,
+    p.add_argument("--lanes", type=positive_int, default=None,
                    help="vehicles per thread in SIMD lanes (default: from the number of "
                         "vehicles, up to 8 in f32 and 2 in f64, 1 for a single vehicle; "
                         "the results do not depend on it)")
@@ -71,36 +93,57 @@ def prepare(args, extra_overrides=None):
         overrides.append(f'run.precision="f{args.fp}"')
     overrides += extra_overrides or []
     scene = load_scene(args.scene, overrides)
-    init(arch=args.arch, fp=scene["run.precision"][1:], fast_math=bool(getattr(args, "fast_math", False)))
+    for w in scene.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    init(arch=args.arch, fp=scene["run.precision"][1:], threads=getattr(args, "threads", None),
+         fast_math=bool(getattr(args, "fast_math", False)))
     return scene
 
 
-def summarize(scene, arrays: dict, status: np.ndarray, diverged_step: np.ndarray, extra=None) -> dict:
+def penetration_report(scene, sim) -> tuple[np.ndarray, list[int]]:
+    """(B,) deepest penetration of each vehicle so far as a fraction of its wheel radius,
+    and the vehicles beyond ``run.max_penetration``."""
+    depth = sim.body_state()["max_penetration"]
+    frac = depth / sim.batch.values["vehicle.wheel_radius"]
+    return frac, [int(b) for b in np.flatnonzero(frac > scene["run.max_penetration"])]
+
+
+def summarize(scene, arrays: dict, status: np.ndarray, diverged_step: np.ndarray, extra=None,
+              penetration: np.ndarray | None = None, initial_depth: np.ndarray | None = None) -> dict:
     """The resolved scene and per-vehicle results."""
     com, vel = arrays["body_com"], arrays["body_vel"]
     speed = np.linalg.norm(vel, axis=-1)
     steps = np.linalg.norm(np.diff(com, axis=0), axis=-1)
+    bound = scene["run.max_penetration"]
     vehicles = []
     for b in range(com.shape[1]):
         good = np.isfinite(com[:, b, 0])
         last = int(np.flatnonzero(good)[-1]) if good.any() else 0
-        vehicles.append({
+        v = {
             "vehicle": b,
             "final_position": com[last, b].tolist(),
             "max_speed": float(np.nanmax(speed[:, b])) if good.any() else None,
             "distance_travelled": float(np.nansum(steps[:, b])),
             "status": "diverged" if status[b] else "ok",
             "diverged_at_step": int(diverged_step[b]) if status[b] else None,
-        })
+        }
+        if penetration is not None:
+            v["max_penetration_rel"] = float(penetration[b])
+            v["penetration_exceeded"] = bool(penetration[b] > bound)
+        if initial_depth is not None:
+            v["initial_penetration_m"] = float(initial_depth[b])
+        vehicles.append(v)
     out = {"scene": scene.to_dict(), "scene_file": scene.source, "frames": int(com.shape[0]),
            "vehicles": vehicles}
     out.update(extra or {})
     return out
 
 
-def write_outputs(out: Path, scene, sim, rec, timings: dict, plot_vehicles=None) -> dict:
+def write_outputs(out: Path, scene, sim, rec, timings: dict, plot_vehicles=None, extra=None) -> dict:
+    """trajectory.npz, summary.json and speed.png in ``out``."""
     from .io import save_json, save_npz
-    from .plots import speed_plot
+    from .plots import path_plot, speed_plot
+    from .runtime import runtime_info
 
     arrays = rec.as_arrays()
     st = sim.body_state()
@@ -108,28 +151,53 @@ def write_outputs(out: Path, scene, sim, rec, timings: dict, plot_vehicles=None)
     if "points" in arrays:
         topo = {"springs": sim.batch.springs(), "point_group": sim.batch.point_group(),
                 "n_rim": np.int64(sim.n_rim)}
+    pen, flagged = penetration_report(scene, sim)
     save_npz(out / "trajectory.npz", status=st["status"], ground_params=sim.batch.ground_params,
+             max_penetration_rel=pen, wheel_contact=arrays["wheel_normal_force"] > 0,
              **topo, **arrays)
+    info = runtime_info()
     summary = summarize(scene, arrays, st["status"], st["diverged_step"],
                         {"steps": sim.step_count, "timings_s": timings,
-                         "kernel": {"lanes": sim.lanes.L, "fast_math": fast_math_enabled()}})
+                         "kernel": {"lanes": sim.lanes.L, "fast_math": info["fast_math"]},
+                         "runtime": {k: info[k] for k in ("arch_requested", "arch", "fallback",
+                                                          "threads", "cpu_count", "cpu_model")},
+                         "penetration_bound_rel": scene["run.max_penetration"],
+                         "penetration_exceeded": flagged, **(extra or {})},
+                        penetration=pen, initial_depth=(extra or {}).pop("_initial_depth", None))
     save_json(out / "summary.json", summary)
-    speed_plot(out / "speed.png", np.linalg.norm(arrays["body_vel"], axis=-1),
+    speed_plot(out / "speed.png", np.linalg.norm(arrays["body_vel"], axis=-1), arrays["t"],
                title=Path(scene.source).stem, vehicles=plot_vehicles,
-               frame_interval=sim.steps_per_frame * sim.dt)
+               diverged_t=np.where(st["status"] != 0, st["diverged_step"] * sim.dt, np.nan))
+    path_plot(out / "path.png", arrays["body_com"], title=Path(scene.source).stem, vehicles=plot_vehicles)
     return summary
 
 
-def main_run(args) -> int:
-    from tqdm import tqdm
+def _vehicle_list(idx: list[int], most: int = 8) -> str:
+    shown = ", ".join(str(i) for i in idx[:most])
+    return shown + (f" and {len(idx) - most} more" if len(idx) > most else "")
 
+
+def main_run(args) -> int:
     from . import Simulator
+    from .placement import check_initial_placement
+    from .io import check_output_dir, start_run_dir, write_or_rescue
     from .record import Records
+    from .sweep.progress import Progress
 
     t0 = time.perf_counter()
+    scene_name = Path(args.scene).stem if args.scene else "plain_ground"
+    out = check_output_dir(args.out or Path("runs") / scene_name)   # before anything is computed
     scene = prepare(args)
-    out = Path(args.out or Path("runs") / Path(scene.source).stem)
+    if scene.has_sweep:
+        print(f"note: {scene.source} has a [sweep] table; 'taichi-vehicle sweep {args.scene}' runs "
+              f"the sweep, 'run' runs one batch of the scene as it is", file=sys.stderr)
     sim = Simulator(scene, lanes=args.lanes)
+    depth0, placement_warning = check_initial_placement(sim.batch, scene)
+    if placement_warning:
+        print(f"warning: {placement_warning}", file=sys.stderr)
+    start_run_dir(out)                  # remove what a previous run wrote here ...
+    from .render.outputs import clear_render
+    clear_render(out)                   # ... and its frames and video
     sim.compile()
     t_build = time.perf_counter()
     live = None
@@ -137,8 +205,7 @@ def main_run(args) -> int:
         from .render.command import live_renderer
         live = live_renderer(args, sim, out)
     n_frames = scene.n_frames
-    bar = tqdm(total=n_frames, unit="frame", disable=args.quiet or None, file=sys.stderr,
-               desc=Path(scene.source).stem)
+    bar = Progress(n_frames, unit="frame", desc=Path(scene.source).stem, quiet=args.quiet)
     interrupted = False
     render_s = 0.0
     first_frames_at = None
@@ -158,40 +225,58 @@ def main_run(args) -> int:
     if live is not None:
         live.frame(rec)
     try:
-        sim.run(points=points, on_frames=on_frames, records=rec,
-                chunk_frames=max(1, min(sim.max_chunk, 25)))
+        sim.run(points=points, on_frames=on_frames, records=rec)
     except KeyboardInterrupt:
         interrupted = True
         print("\ninterrupted: writing the frames computed so far", file=sys.stderr)
     physics_s = rec.physics_s
     bar.close()
-    if live is not None:
+    render_info = None
+    if live is not None and not interrupted:
         t = time.perf_counter()
-        live.finish()
+        render_info = live.finish()
         render_s += time.perf_counter() - t
     timings = {"setup_and_compile": t_build - t0, "physics": physics_s, "render": render_s,
                "wall": time.perf_counter() - t0,
                "first_frames_done_unix": first_frames_at}   # time.time() after the first chunk
     plot = [int(v) for v in args.plot_vehicles.split(",")] if args.plot_vehicles else None
-    summary = write_outputs(out, scene, sim, rec, timings, plot)
+    extra = {"interrupted": interrupted, "frames_done": rec.n_frames - 1, "frames_planned": n_frames,
+             "warnings": list(scene.warnings) + ([placement_warning] if placement_warning else []),
+             "_initial_depth": depth0}
+    if render_info is not None:
+        extra["render"] = render_info
+    written = {}
+
+    def write(folder):
+        written["summary"] = write_outputs(folder, scene, sim, rec, timings, plot, dict(extra))
+
+    out = write_or_rescue(out, write)
+    summary = written["summary"]
     if interrupted:
-        summary_path = out / "summary.json"
-        print(f"partial results ({rec.n_frames} frames) in {summary_path.parent}", file=sys.stderr)
+        print(f"partial results ({rec.n_frames - 1} of {n_frames} frames) in {out}", file=sys.stderr)
         return 130
     n_div = sum(v["status"] == "diverged" for v in summary["vehicles"])
+    flagged = summary["penetration_exceeded"]
     vs = sim.step_count * sim.n_vehicles / max(physics_s, 1e-12)
+    deep = ""
+    if flagged:
+        worst = max(v["max_penetration_rel"] for v in summary["vehicles"])
+        deep = (f"; WARNING {len(flagged)} vehicle(s) ({_vehicle_list(flagged)}) went deeper into "
+                f"the ground than run.max_penetration = {scene['run.max_penetration']:g} wheel "
+                f"radii (up to {worst:.2f}): results unreliable, is run.dt = {sim.dt:g} too large?")
     print(f"{Path(scene.source).stem}: {sim.n_vehicles} vehicle(s), {sim.step_count} steps, "
           f"{rec.n_frames} frames; physics {physics_s:.2f} s ({vs / 1e6:.2f} M vehicle-steps/s), "
           f"render {render_s:.2f} s, setup+compile {t_build - t0:.2f} s; "
-          f"{n_div} diverged; outputs in {out}")
+          f"{n_div} diverged{deep}; outputs in {out}")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="taichi-vehicle", description=__doc__)
+    parser = argparse.ArgumentParser(prog="taichi-vehicle", description=DESCRIPTION)
     sub = parser.add_subparsers(dest="command")
     for name, (module, help_text) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text[0].upper() + help_text[1:] + ".",
+                           epilog=("bundled scenes: " + ", ".join(bundled_scenes())) if name in ("run", "sweep") else None)
         try:
             mod = sys.modules[__name__] if module == __name__ else importlib.import_module(module)
         except ImportError as exc:
@@ -211,9 +296,13 @@ def main(argv=None) -> int:
     if getattr(args, "_missing", None):
         print(f"taichi-vehicle {args._missing}", file=sys.stderr)
         return 2
+    from .ground import GroundExpressionError
+    from .io import OutputError
+    from .memory import MemoryLimitError
+    from .runtime import BackendError
     try:
         return int(args._main(args) or 0)
-    except SceneError as exc:
+    except (SceneError, GroundExpressionError, OutputError, MemoryLimitError, BackendError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 

@@ -101,10 +101,19 @@ class Model:
       ground_stiffness, ground_friction, ground_damping, ground_friction_reg: (B,)
       gravity: (B,) m/s^2 along -z
       max_speed: (B,) speed above which a vehicle is marked diverged
+      wheel_driven, wheel_steered, wheel_braked: (B, 4) wheel roles, 1 or 0
+      kingpin: (B, 4, 3) body-frame wheel centres, the steering axes (body z through them)
+      wheelbase: (B,) front to rear axle (Ackermann geometry)
+      max_drive_torque, max_brake_torque: (B,) N m per wheel at throttle 1 / brake 1
+      max_wheel_speed: (B,) rad/s relative to the body beyond which no drive torque (0: none)
+      max_steer_angle: (B,) rad at steer 1; steer_rate: (B,) rad/s; ackermann: (B,) 1 or 0
     """
 
     SCALARS = ("spring_stiffness", "spring_damping", "ground_stiffness", "ground_friction",
-               "ground_damping", "ground_friction_reg", "gravity", "max_speed")
+               "ground_damping", "ground_friction_reg", "gravity", "max_speed", "wheelbase",
+               "max_drive_torque", "max_wheel_speed", "max_brake_torque", "max_steer_angle",
+               "steer_rate", "ackermann")
+    ROLES = ("wheel_driven", "wheel_steered", "wheel_braked")
 
     def __init__(self, batch: Batch, dtype, lanes: Lanes):
         n = batch.n_rim
@@ -120,6 +129,9 @@ class Model:
         self.inv_inertia = F(dtype, (5, 9))
         self.n_params = batch.ground_params.shape[1]
         self.ground_params = F(dtype, (self.n_params,))
+        self.kingpin = F(dtype, (4, 3))
+        for k in self.ROLES:
+            setattr(self, k, F(dtype, (4,)))
         for k in self.SCALARS:
             setattr(self, k, F(dtype))
         self.load(batch)
@@ -136,6 +148,8 @@ class Model:
             (self.inv_mass, 1.0 / b.group_mass),
             (self.inv_inertia, np.linalg.inv(b.group_inertia).reshape(b.n_vehicles, 5, 9)),
             (self.ground_params, b.ground_params),
+            (self.kingpin, b.kingpin),
+            *[(getattr(self, k), getattr(b, k)) for k in self.ROLES],
             *[(getattr(self, k), getattr(b, k)) for k in self.SCALARS]])
 
     def set(self, name: str, values) -> None:
@@ -159,6 +173,9 @@ class State:
       omega: (B, 5, 3) angular velocity (R I0^-1 R^T L)
       status: (B,) i32 0 ok, 1 diverged (then frozen)
       diverged_step: (B,) i32 step at which the vehicle diverged, -1 if it did not
+      max_penetration: (B,) deepest penetration of any point below the ground so far, m
+      wheel_normal_force: (B, 4) ground normal force on each wheel's rim at the last step, N
+      steer_angle: (B,) steering angle now (rate-limited towards steer * max_steer_angle), rad
       X: (B, n_points, 3) world positions of all points, filled by ``write_points``
     """
 
@@ -172,6 +189,9 @@ class State:
         self.omega = F(dtype, (5, 3))
         self.status = F(ti.i32)
         self.diverged_step = F(ti.i32)
+        self.max_penetration = F(dtype)
+        self.wheel_normal_force = F(dtype, (4,))
+        self.steer_angle = F(dtype)
         self.X = F(dtype, (batch.n_points, 3))
         self.load(batch)
 
@@ -186,12 +206,17 @@ class State:
             (self.R, b.R.reshape(B, 5, 9)),
             (self.omega, np.einsum("bgij,bgjk,bglk,bgl->bgi", b.R, inv_I, b.R, b.L)),
             (self.status, 0),
-            (self.diverged_step, -1)])
+            (self.diverged_step, -1),
+            (self.max_penetration, 0.0),
+            (self.wheel_normal_force, 0.0),
+            (self.steer_angle, 0.0)])
 
     def to_numpy(self) -> dict:
         """Group state as NumPy arrays, batch axis first."""
         g = self.lanes.get
-        out = {k: g(getattr(self, k)) for k in ("x", "v", "L", "omega", "status", "diverged_step")}
+        out = {k: g(getattr(self, k)) for k in ("x", "v", "L", "omega", "status", "diverged_step",
+                                                "max_penetration", "wheel_normal_force",
+                                                "steer_angle")}
         out["R"] = g(self.R).reshape(-1, 5, 3, 3)
         return out
 
@@ -204,23 +229,65 @@ class Control:
     """Control inputs, changeable between calls of ``step`` (e.g. by an RL policy).
 
     Fields:
-      wheel_torque: (B, 4) drive torque on each wheel, N m
+      schedule_t: (B, 3, K) knot times (s) of the throttle, brake and steer schedules
+      schedule_v: (B, 3, K) knot values; piecewise linear in time, held before the first
+        and after the last knot (a constant command has all K values equal)
+      wheel_torque: (B, 4) extra drive torque on each wheel, N m
       drive_mode: (B,) i32 0 about the axle with reaction on the body, 1 external about world +y
     """
 
+    NAMES = ("throttle", "brake", "steer")
+    RANGES = {"throttle": (-1.0, 1.0), "brake": (0.0, 1.0), "steer": (-1.0, 1.0)}
+
     def __init__(self, batch: Batch, dtype, lanes: Lanes):
         self.lanes = lanes
+        self.n_knots = batch.schedule_t.shape[2]
+        self.schedule_t = lanes.field(dtype, (3, self.n_knots))
+        self.schedule_v = lanes.field(dtype, (3, self.n_knots))
         self.wheel_torque = lanes.field(dtype, (4,))
         self.drive_mode = lanes.field(ti.i32)
         self.load(batch)
 
     def load(self, batch: Batch) -> None:
-        """Set the controls to a :class:`Batch`'s values."""
-        self.lanes.put_many([(self.wheel_torque, batch.wheel_torque),
+        """Set the controls to a :class:`Batch`'s values (its schedules)."""
+        self._t = batch.schedule_t.copy()
+        self._v = batch.schedule_v.copy()
+        self.lanes.put_many([(self.schedule_t, self._t), (self.schedule_v, self._v),
+                             (self.wheel_torque, batch.wheel_torque),
                              (self.drive_mode, batch.drive_mode)])
 
+    def set(self, throttle=None, brake=None, steer=None) -> None:
+        """Hold commands constant from now on: each a scalar or (B,) values (replacing that
+        control's schedule). Values must be finite; they are clipped to their range
+        (throttle and steer [-1, 1], brake [0, 1]). Raises ValueError naming a bad input."""
+        B = self.lanes.n_vehicles
+        given = {"throttle": throttle, "brake": brake, "steer": steer}
+        for i, name in enumerate(self.NAMES):
+            if given[name] is None:
+                continue
+            a = np.asarray(given[name], dtype=float)
+            if a.ndim > 1 or (a.ndim == 1 and a.shape[0] != B):
+                raise ValueError(f"control.set({name}=...): expected a number or {B} values, got shape {a.shape}")
+            if not np.isfinite(a).all():
+                bad = int(np.flatnonzero(~np.isfinite(np.broadcast_to(a, (B,))))[0])
+                raise ValueError(f"control.set({name}=...): vehicle {bad} has a non-finite value")
+            self._v[:, i, :] = np.clip(np.broadcast_to(a, (B,)), *self.RANGES[name])[:, None]
+        self.lanes.put(self.schedule_v, self._v)
+
+    def set_schedule(self, name: str, t, value) -> None:
+        """Replace one control's schedule: ``t`` (K,) or (B, K) increasing times, ``value``
+        of the same shape (K = this batch's number of knots, ``n_knots``)."""
+        i = self.NAMES.index(name)
+        B, K = self.lanes.n_vehicles, self.n_knots
+        t = np.broadcast_to(np.asarray(t, dtype=float), (B, K))
+        v = np.broadcast_to(np.asarray(value, dtype=float), (B, K))
+        if not (np.isfinite(t).all() and np.isfinite(v).all()) or (np.diff(t, axis=1) < 0).any():
+            raise ValueError(f"set_schedule({name!r}): times must be finite and not decreasing, values finite")
+        self._t[:, i], self._v[:, i] = t, np.clip(v, *self.RANGES[name])
+        self.lanes.put_many([(self.schedule_t, self._t), (self.schedule_v, self._v)])
+
     def set_wheel_torque(self, torque) -> None:
-        """Set the drive torque: one value, (B,) per vehicle or (B, 4) per wheel."""
+        """Set the extra drive torque: one value, (B,) per vehicle or (B, 4) per wheel."""
         t = np.asarray(torque, dtype=float)
         if t.ndim == 1:
             t = t[:, None]

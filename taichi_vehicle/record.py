@@ -12,8 +12,12 @@ class Records:
     """Frames recorded so far; frame 0 is the state the run started from.
 
     Arrays (``as_arrays``): ``t (F,)``, ``body_com (F, B, 3)``, ``body_vel (F, B, 3)``,
-    ``wheel_spin (F, B, 4)`` (angular speed of each wheel about its axle, rad/s) and,
-    when recorded, ``points (F, B, n_points, 3)``.
+    ``wheel_spin (F, B, 4)`` (angular speed of each wheel about its axle, rad/s),
+    ``body_R (F, B, 3, 3)`` (orientation, body frame -> world), ``body_omega (F, B, 3)``
+    (angular velocity, world), ``wheel_normal_force (F, B, 4)`` (ground normal force on
+    each wheel's rim points at the frame's last step, N; a wheel is in contact where it is
+    > 0) and, when recorded, ``points (F, B, n_points, 3)``. Frames of a diverged vehicle
+    after its divergence are NaN.
     """
 
     dt_frame: float
@@ -29,7 +33,9 @@ class Records:
         axis = np.einsum("bij,bwj->bwi", R, sim.batch.axle_axis)
         spin = np.einsum("bwi,bwi->bw", st["omega"][:, :4], axis)
         rec.parts = {"body_com": [st["x"][None, :, 4]], "body_vel": [st["v"][None, :, 4]],
-                     "wheel_spin": [spin[None]]}
+                     "wheel_spin": [spin[None]], "body_R": [R[None]],
+                     "body_omega": [st["omega"][None, :, 4]],
+                     "wheel_normal_force": [st["wheel_normal_force"][None]]}
         if points:
             rec.parts["points"] = [sim.points()[None]]
         return rec

@@ -1,118 +1,37 @@
 """Scene files: TOML parsed into a strict, validated :class:`Scene`.
 
-Every key is declared below with its type, default, allowed range and whether a
-sweep may vary it per vehicle. Unknown keys are refused with a "did you mean"
-suggestion; errors name the file, the key and the allowed range.
+Every key is declared in :mod:`taichi_vehicle.schema` with its type, default, allowed range
+and whether a sweep may vary it per vehicle. Unknown keys are refused with a "did you
+mean" suggestion; errors name the file, the key and the allowed range.
 """
 
 from __future__ import annotations
 
+import ast
 import copy
-import difflib
-import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .ground import BUNDLED, GroundExpressionError, parse_ground
+from .schema import (NONNEG, POS, SCHEMA, SECTIONS, Key, SceneError, _check_number,  # noqa: F401
+                     _suggest, check_value)
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 
 
-class SceneError(ValueError):
-    """A scene file or override that is invalid; the message names file and key."""
-
-
-@dataclass(frozen=True)
-class Key:
-    """One scene value: kind is 'float', 'int', 'str', 'bool', 'vec3', 'spin' or 'torque'."""
-
-    kind: str
-    default: object
-    lo: float | None = None          # lower bound
-    lo_open: bool = False            # True: value must be > lo, else >= lo
-    hi: float | None = None
-    choices: tuple = ()
-    per_vehicle: bool = False        # may differ between vehicles of one batch
-    doc: str = ""
-
-    def range_text(self) -> str:
-        if self.choices:
-            return "one of " + ", ".join(repr(c) for c in self.choices)
-        parts = []
-        if self.lo is not None:
-            parts.append(f"{'>' if self.lo_open else '>='} {self.lo:g}")
-        if self.hi is not None:
-            parts.append(f"<= {self.hi:g}")
-        return " and ".join(parts) if parts else "any finite value"
-
-
-POS = dict(lo=0.0, lo_open=True)
-NONNEG = dict(lo=0.0)
-
-SCHEMA: dict[str, dict[str, Key]] = {
-    "run": {
-        "duration": Key("float", 5.0, **POS, doc="simulated seconds"),
-        "dt": Key("float", 5e-5, **POS, hi=0.01, doc="time step (s)"),
-        "frame_interval": Key("float", 0.02, **POS, doc="seconds between recorded frames"),
-        "vehicles": Key("int", 1, lo=1, hi=10_000_000, doc="vehicles in the batch"),
-        "precision": Key("str", "f64", choices=("f32", "f64")),
-        "max_speed": Key("float", 1000.0, **POS, per_vehicle=True,
-                         doc="a vehicle faster than this (m/s), or non-finite, is marked diverged"),
-    },
-    "ground": {
-        "kind": Key("str", "plane", choices=tuple(BUNDLED) + ("custom",)),
-        "H": Key("str", "", doc="expression of x, y, z and [ground.params]; overrides kind"),
-        "stiffness": Key("float", 2000.0, **POS, per_vehicle=True, doc="S of equation (10), N/m"),
-        "friction": Key("float", 0.5, **NONNEG, per_vehicle=True, doc="Coulomb mu"),
-        "damping": Key("float", 0.0, **NONNEG, per_vehicle=True,
-                       doc="normal damping, N/(m/s); 0 = the paper's elastic contact"),
-        "friction_reg": Key("float", 0.0, **NONNEG, per_vehicle=True,
-                            doc="regularisation speed of friction (m/s); 0 = pure Coulomb"),
-    },
-    "vehicle": {
-        "rim_points": Key("int", 20, lo=3, hi=512),
-        "wheel_radius": Key("float", 1.0, **POS, per_vehicle=True),
-        "half_length": Key("float", 1.5, **POS, per_vehicle=True),
-        "half_width": Key("float", 1.0, **POS, per_vehicle=True),
-        "half_axle": Key("float", 0.25, **POS, per_vehicle=True),
-        "wheel_mass": Key("float", 0.1, **POS, per_vehicle=True, doc="mass of one wheel (kg)"),
-        "body_mass": Key("float", 1.0, **POS, per_vehicle=True, doc="mass of the body's 8 points"),
-        "spring_stiffness": Key("float", 20.0, **POS, per_vehicle=True),
-        "spring_damping": Key("float", 0.0, **NONNEG, per_vehicle=True),
-        "gravity": Key("float", 9.8, **NONNEG, per_vehicle=True, doc="m/s^2 along -z"),
-    },
-    "initial": {
-        "position": Key("vec3", (0.0, 0.0, 1.0), per_vehicle=True, doc="body centre of mass"),
-        "velocity": Key("vec3", (0.0, 0.0, 0.0), per_vehicle=True),
-        "yaw": Key("float", 0.0, lo=-360.0, hi=360.0, per_vehicle=True,
-                   doc="heading: rotation about +z, degrees (applied last)"),
-        "pitch": Key("float", 0.0, lo=-180.0, hi=180.0, per_vehicle=True,
-                     doc="rotation about +y, degrees (positive: nose down)"),
-        "roll": Key("float", 0.0, lo=-180.0, hi=180.0, per_vehicle=True,
-                    doc="rotation about +x, degrees (applied first)"),
-        "wheel_spin": Key("spin", 0.0, per_vehicle=True,
-                          doc="rad/s about each axle (number) or a world angular velocity [wx, wy, wz]"),
-        "body_spin": Key("vec3", (0.0, 0.0, 0.0), per_vehicle=True,
-                         doc="angular velocity of the whole vehicle, rad/s"),
-    },
-    "control": {
-        "wheel_torque": Key("torque", 0.0, per_vehicle=True,
-                            doc="drive torque per wheel, N m (number or list of 4)"),
-        "drive": Key("str", "axle", choices=("axle", "external_world_y"),
-                     doc="axle: about each axle, reaction on the body; external_world_y: the "
-                         "original scripts' torque about world +y on the wheels only"),
-    },
-}
-SECTIONS = tuple(SCHEMA) + ("sweep",)
-
 
 @dataclass
 class Scene:
-    """A validated scene: ``values[section][key]`` plus the ground's parameters."""
+    """A validated scene: ``values[section][key]`` plus the ground's parameters.
+
+    ``warnings`` are things worth telling the user that are not errors (e.g. an empty scene
+    file running the defaults), one sentence each, for the command line to print and record.
+    """
 
     values: dict
     source: str = "<scene>"
+    warnings: list[str] = field(default_factory=list)
 
     def __getitem__(self, dotted: str):
         sec, _, key = dotted.partition(".")
@@ -124,6 +43,12 @@ class Scene:
     def ground_expr(self):
         g = self.values["ground"]
         return parse_ground(g["H"], tuple(g["params"]), where=f"{self.source}: ground.H")
+
+    @property
+    def has_sweep(self) -> bool:
+        """True when the scene has a non-empty [sweep] table (``taichi-vehicle sweep`` runs it;
+        ``run`` ignores it)."""
+        return bool(self.values.get("sweep"))
 
     @property
     def n_frames(self) -> int:
@@ -142,60 +67,19 @@ class Scene:
         return copy.deepcopy(self.values)
 
     def with_overrides(self, overrides: dict) -> "Scene":
+        """This scene with dotted overrides, validated again. An override of ``ground.H``
+        replaces the ground's kind, one of ``ground.kind`` its expression (see
+        :func:`load_scene`); the warnings are kept."""
         raw = self.to_dict()
         if raw["ground"]["kind"] != "custom":
             raw["ground"].pop("H")          # resolved from the kind again
-        for k, v in overrides.items():
+        pairs = list(overrides.items())
+        apply_ground_precedence(raw, pairs, self.source, "override")
+        for k, v in pairs:
             _set_dotted(raw, k, v, f"{self.source}: override")
-        return validate(raw, self.source)
-
-
-def _suggest(name: str, options) -> str:
-    hint = difflib.get_close_matches(name, list(options), n=1, cutoff=0.5)
-    return f" (did you mean '{hint[0]}'?)" if hint else ""
-
-
-def _check_number(v, spec: Key, where: str, integer: bool = False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise SceneError(f"{where} = {v!r}: expected a {'whole number' if integer else 'number'}, "
-                         f"{spec.range_text()}")
-    if integer and (isinstance(v, float) and not v.is_integer()):
-        raise SceneError(f"{where} = {v!r}: expected a whole number, {spec.range_text()}")
-    if not math.isfinite(v):
-        raise SceneError(f"{where} = {v!r}: must be finite")
-    bad = (spec.lo is not None and (v <= spec.lo if spec.lo_open else v < spec.lo)) or (
-        spec.hi is not None and v > spec.hi)
-    if bad:
-        raise SceneError(f"{where} = {v!r}: out of range, must be {spec.range_text()}")
-    return int(v) if integer else float(v)
-
-
-def check_value(v, spec: Key, where: str):
-    """Convert and check one value against its :class:`Key`; raise :class:`SceneError`."""
-    k = spec.kind
-    if k == "float":
-        return _check_number(v, spec, where)
-    if k == "int":
-        return _check_number(v, spec, where, integer=True)
-    if k == "str":
-        if not isinstance(v, str):
-            raise SceneError(f"{where} = {v!r}: expected a string, {spec.range_text() if spec.choices else ''}")
-        if spec.choices and v not in spec.choices:
-            raise SceneError(f"{where} = {v!r}: must be {spec.range_text()}{_suggest(v, spec.choices)}")
-        return v
-    if k == "vec3" or (k == "spin" and isinstance(v, (list, tuple))):
-        if not isinstance(v, (list, tuple)) or len(v) != 3:
-            raise SceneError(f"{where} = {v!r}: expected a list of 3 numbers")
-        return tuple(_check_number(c, Key("float", 0), f"{where}[{i}]") for i, c in enumerate(v))
-    if k == "spin":
-        return _check_number(v, spec, where)
-    if k == "torque":
-        if isinstance(v, (list, tuple)):
-            if len(v) != 4:
-                raise SceneError(f"{where} = {v!r}: expected a number or a list of 4 numbers")
-            return tuple(_check_number(c, Key("float", 0), f"{where}[{i}]") for i, c in enumerate(v))
-        return _check_number(v, spec, where)
-    raise AssertionError(k)
+        out = validate(raw, self.source)
+        out.warnings = list(self.warnings)
+        return out
 
 
 def validate(raw: dict, source: str = "<scene>") -> Scene:
@@ -216,13 +100,17 @@ def validate(raw: dict, source: str = "<scene>") -> Scene:
             if k not in allowed:
                 raise SceneError(f"{source}: unknown key {sec}.{k}{_suggest(k, allowed)}; "
                                  f"keys of [{sec}] are {', '.join(allowed)}")
-        values[sec] = {k: check_value(given.get(k, spec.default), spec, f"{source}: {sec}.{k}")
+        values[sec] = {k: (None if k not in given and spec.default is None
+                           else check_value(given.get(k, spec.default), spec, f"{source}: {sec}.{k}"))
                        for k, spec in keys.items()}
     g = values["ground"]
     params_in = raw.get("ground", {}).get("params", {})
     if not isinstance(params_in, dict):
         raise SceneError(f"{source}: ground.params must be a table of numbers")
-    if g["H"]:
+    if g["H"] is not None and not g["H"].strip():
+        raise SceneError(f"{source}: ground.H is empty; give an expression or remove the key "
+                         f"to use ground.kind")
+    if g["H"] is not None:
         if g["kind"] not in ("custom",) and "kind" in raw.get("ground", {}):
             raise SceneError(f"{source}: give either ground.kind = {g['kind']!r} or ground.H, not both")
         g["kind"] = "custom"
@@ -268,6 +156,65 @@ def parse_value(text: str):
         return text
 
 
+def _names_in(expr) -> set[str] | None:
+    """The names an expression text uses, or None when it does not parse."""
+    if not isinstance(expr, str):
+        return None
+    try:
+        tree = ast.parse(expr.strip(), mode="eval")
+    except (SyntaxError, RecursionError, MemoryError, ValueError):
+        return None
+    return {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+
+
+def apply_ground_precedence(raw: dict, pairs: list, source: str, what: str = "--set") -> None:
+    """Make overrides of the ground win over the file's ground (``raw`` is changed in place;
+    the overrides themselves are applied afterwards by the caller).
+
+    * an override of ``ground.H`` drops the file's ``ground.kind`` and those of the file's
+      ``ground.params`` that the new expression does not use (overridden params apply);
+    * an override of ``ground.kind`` other than the file's (and not ``'custom'``) drops the
+      file's ``ground.H`` and its params, so the new kind starts from its defaults;
+    * giving both ``ground.H`` and ``ground.kind`` in the overrides is an error (as it is
+      within a file), except ``ground.kind = 'custom'`` with ``ground.H``.
+    """
+    ov = dict(pairs)
+    sets_h, sets_kind = "ground.H" in ov, "ground.kind" in ov
+    if sets_h and sets_kind and ov["ground.kind"] != "custom":
+        raise SceneError(f"{source}: {what} ground.kind = {ov['ground.kind']!r} and {what} "
+                         f"ground.H: give either, not both")
+    g = raw.get("ground")
+    if not isinstance(g, dict):
+        return
+    # a file that gives both is refused whatever the overrides say
+    if (isinstance(g.get("H"), str) and g["H"].strip() and "kind" in g
+            and g["kind"] != "custom" and (sets_h or sets_kind)):
+        raise SceneError(f"{source}: give either ground.kind = {g['kind']!r} or "
+                         f"ground.H, not both")
+    if sets_h:
+        g.pop("kind", None)
+        params = g.get("params")
+        if isinstance(params, dict):
+            used = _names_in(ov["ground.H"]) or set()
+            g["params"] = {k: v for k, v in params.items() if k in used}
+    elif sets_kind and ov["ground.kind"] != "custom":
+        file_kind = "custom" if "H" in g else g.get("kind", SCHEMA["ground"]["kind"].default)
+        if ov["ground.kind"] != file_kind:
+            g.pop("H", None)
+            g.pop("params", None)
+
+
+def _has_keys(table: dict) -> bool:
+    return any(not isinstance(v, dict) or _has_keys(v) for v in table.values())
+
+
+def _defaults_text() -> str:
+    r, i = SCHEMA["run"], SCHEMA["initial"]
+    return (f"plain ground H = z, {r['vehicles'].default} vehicle at rest with its body at "
+            f"{list(i['position'].default)}, {r['duration'].default:g} s at dt = "
+            f"{r['dt'].default:g} s")
+
+
 def _set_dotted(raw: dict, dotted: str, value, where: str):
     parts = dotted.split(".")
     if len(parts) < 2 or not all(parts):
@@ -302,15 +249,28 @@ def load_scene(path: str | Path | None = None, overrides: dict | list | None = N
     """Read and validate a scene file (or bundled scene name) with dotted overrides.
 
     ``overrides`` is a dict ``{"ground.friction": 0.9}`` or a list of ``"k=v"`` strings.
+    An override wins over the file, the ground's form included: ``ground.H`` given as an
+    override replaces the file's ``ground.kind``, and ``ground.kind`` the file's ``ground.H``
+    (see :func:`apply_ground_precedence`); one source giving both is an error.
+
+    A file with no keys still loads (the defaults) but says so in ``scene.warnings``.
     """
     p = resolve_scene_path(path)
     try:
         raw = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"{p}: not valid TOML: {exc}") from None
-    for k, v in _as_pairs(overrides):
+    warnings = []
+    pairs = _as_pairs(overrides)
+    if not _has_keys(raw):
+        more = " apart from the --set overrides" if pairs else ""
+        warnings.append(f"scene file {p} is empty: running the defaults{more} ({_defaults_text()})")
+    apply_ground_precedence(raw, pairs, str(p))
+    for k, v in pairs:
         _set_dotted(raw, k, v, f"{p}: --set {k}")
-    return validate(raw, str(p))
+    scene = validate(raw, str(p))
+    scene.warnings = warnings
+    return scene
 
 
 def _as_pairs(overrides):

@@ -52,3 +52,22 @@ def test_replication_and_per_vehicle_values():
         tv.build_batch(sc, 4, {"vehicle.rim_points": np.full(4, 10)})
     with pytest.raises(tv.SceneError, match="expected shape"):
         tv.build_batch(sc, 4, {"ground.friction": np.ones(5)})
+
+
+def test_point_positions_are_x_plus_R_offset():
+    b = tv.build_batch(scene("downward_slope"))
+    X = b.point_positions()
+    assert X.shape == (1, b.n_points, 3)
+    g = b.point_group()
+    for i in (0, 7, b.n_rim + 3, 4 * b.n_rim, b.n_points - 1):
+        assert np.allclose(X[0, i], b.x[0, g[i]] + b.R[0, g[i]] @ b.point_offsets()[0, i])
+    # plain ground: the lowest rim point of every wheel at z = 0, the axle points at z = 1
+    X = tv.build_batch(scene("plain_ground")).point_positions()[0]
+    n = 20
+    assert np.allclose(X[:4 * n, 2].reshape(4, n).min(1), 0, atol=1e-12)
+    assert np.allclose(X[4 * n:, 2], 1.0)
+
+
+def test_placement_shift_is_zero_without_place_on_ground():
+    b = tv.build_batch(scene("cosine_wave"), 3)
+    assert np.array_equal(b.placement_shift, np.zeros(3))

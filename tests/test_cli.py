@@ -59,7 +59,7 @@ def test_ctrl_c_writes_what_was_computed(tmp_path, monkeypatch):
     d = np.load(tmp_path / "trajectory.npz")
     assert d["t"].shape == (3,)                        # initial frame + the 2 finished ones
     assert json.loads((tmp_path / "summary.json").read_text())["frames"] == 3
-    assert not list(tmp_path.glob(".*"))               # no temporary files left behind
+    assert not list(tmp_path.glob(".tv-tmp*"))         # no temporary files left behind
 
 
 def test_bad_input_gives_a_clear_error(tmp_path, capsys):

@@ -38,8 +38,7 @@ def main(argv=None) -> int:
         if name in PAPER:
             d = np.load(run_dir / "trajectory.npz")
             speed = np.linalg.norm(d["body_vel"], axis=-1)
-            speed_plot(out / f"speed_{name}.png", speed, title=f"{name} (this project)",
-                       frame_interval=float(d["t"][1] - d["t"][0]))
+            speed_plot(out / f"speed_{name}.png", speed, d["t"], title=f"{name} (this project)")
     return 0
 
 

@@ -347,7 +347,7 @@ class NumpyReference:
             reg2 = self.reg[bi] * self.reg[bi]
             q = _dot(ut, ut) + reg2
             fc = fn * nrm
-            fric = np.where(q > 0.0, self.mu[bi] * Sg * depth / np.sqrt(q), 0.0)
+            fric = np.where(q > 0.0, self.mu[bi] * fn / np.sqrt(q), 0.0)
             fc = fc - fric * ut
             Fg[:, bi, ki] = fc
             if self.stick_speed is not None:

@@ -1,0 +1,225 @@
+"""The scene schema: every key with its type, default, allowed range, and whether a sweep
+may vary it per vehicle; and the checks of single values (:func:`check_value`)."""
+
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import dataclass
+
+from .ground import BUNDLED
+
+
+class SceneError(ValueError):
+    """A scene file or override that is invalid; the message names file and key."""
+
+
+@dataclass(frozen=True)
+class Key:
+    """One scene value: kind is 'float', 'int', 'str', 'bool', 'vec3', 'spin', 'torque' or
+    'schedule' (a number, or a piecewise-linear schedule ``{t = [...], value = [...]}``
+    held constant before its first and after its last time)."""
+
+    kind: str
+    default: object
+    lo: float | None = None          # lower bound
+    lo_open: bool = False            # True: value must be > lo, else >= lo
+    hi: float | None = None
+    choices: tuple = ()
+    per_vehicle: bool = False        # may differ between vehicles of one batch
+    doc: str = ""
+
+    def range_text(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        parts = []
+        if self.lo is not None:
+            parts.append(f"{'>' if self.lo_open else '>='} {self.lo:g}")
+        if self.hi is not None:
+            parts.append(f"<= {self.hi:g}")
+        return " and ".join(parts) if parts else "any finite value"
+
+
+POS = dict(lo=0.0, lo_open=True)
+NONNEG = dict(lo=0.0)
+
+SCHEMA: dict[str, dict[str, Key]] = {
+    "run": {
+        "duration": Key("float", 5.0, **POS, doc="simulated seconds"),
+        "dt": Key("float", 5e-5, **POS, hi=0.01, doc="time step (s)"),
+        "frame_interval": Key("float", 0.02, **POS, doc="seconds between recorded frames"),
+        "vehicles": Key("int", 1, lo=1, hi=10_000_000, doc="vehicles in the batch"),
+        "precision": Key("str", "f64", choices=("f32", "f64")),
+        "max_speed": Key("float", 1000.0, **POS, per_vehicle=True,
+                         doc="a vehicle faster than this (m/s), or non-finite, is marked diverged"),
+        "max_penetration": Key("float", 0.05, **POS,
+                               doc="deepest penetration below the ground, as a fraction of the "
+                                   "wheel radius, beyond which a run is flagged (dt too large?)"),
+    },
+    "ground": {
+        "kind": Key("str", "plane", choices=tuple(BUNDLED) + ("custom",)),
+        "H": Key("str", None, doc="expression of x, y, z and [ground.params]; replaces kind. "
+                                   "Not given: the kind's expression (an empty string is an error)"),
+        "stiffness": Key("float", 2000.0, **POS, per_vehicle=True, doc="S of equation (10), N/m"),
+        "friction": Key("float", 0.5, **NONNEG, per_vehicle=True, doc="Coulomb mu"),
+        "damping": Key("float", 0.0, **NONNEG, per_vehicle=True,
+                       doc="normal damping, N/(m/s); 0 = the paper's elastic contact"),
+        "friction_reg": Key("float", 0.0, **NONNEG, per_vehicle=True,
+                            doc="regularisation speed of friction (m/s); 0 = pure Coulomb"),
+    },
+    "vehicle": {
+        "rim_points": Key("int", 20, lo=3, hi=512),
+        "wheel_radius": Key("float", 1.0, **POS, per_vehicle=True),
+        "half_length": Key("float", 1.5, **POS, per_vehicle=True),
+        "half_width": Key("float", 1.0, **POS, per_vehicle=True),
+        "half_axle": Key("float", 0.25, **POS, per_vehicle=True),
+        "wheel_mass": Key("float", 0.1, **POS, per_vehicle=True, doc="mass of one wheel (kg)"),
+        "body_mass": Key("float", 1.0, **POS, per_vehicle=True, doc="mass of the body's 8 points"),
+        "spring_stiffness": Key("float", 20.0, **POS, per_vehicle=True),
+        "spring_damping": Key("float", 0.0, **NONNEG, per_vehicle=True),
+        "gravity": Key("float", 9.8, **NONNEG, per_vehicle=True, doc="m/s^2 along -z"),
+        "driven": Key("str", "rear", choices=("rear", "front", "all"),
+                      doc="the wheels control.throttle drives"),
+        "max_drive_torque": Key("float", 1.0, **NONNEG, per_vehicle=True,
+                                doc="drive torque per driven wheel at throttle 1, N m"),
+        "max_wheel_speed": Key("float", 0.0, **NONNEG, per_vehicle=True,
+                               doc="motor limit: no drive torque beyond this wheel spin relative "
+                                   "to the body, rad/s (0: no limit)"),
+        "max_brake_torque": Key("float", 2.0, **NONNEG, per_vehicle=True,
+                                doc="brake torque per wheel at brake 1, N m"),
+        "max_steer_angle": Key("float", 30.0, **NONNEG, hi=80.0, per_vehicle=True,
+                               doc="steering angle of the front wheels at steer 1, degrees"),
+        "steer_rate": Key("float", 360.0, **POS, per_vehicle=True,
+                          doc="fastest change of the steering angle, degrees/s"),
+        "ackermann": Key("bool", False, doc="Ackermann steering: the inner front wheel turns more"),
+    },
+    "initial": {
+        "position": Key("vec3", (0.0, 0.0, 1.0), per_vehicle=True, doc="body centre of mass"),
+        "velocity": Key("vec3", (0.0, 0.0, 0.0), per_vehicle=True),
+        "yaw": Key("float", 0.0, lo=-360.0, hi=360.0, per_vehicle=True,
+                   doc="heading: rotation about +z, degrees (applied last)"),
+        "pitch": Key("float", 0.0, lo=-180.0, hi=180.0, per_vehicle=True,
+                     doc="rotation about +y, degrees (positive: nose down)"),
+        "roll": Key("float", 0.0, lo=-180.0, hi=180.0, per_vehicle=True,
+                    doc="rotation about +x, degrees (applied first)"),
+        "wheel_spin": Key("spin", 0.0, per_vehicle=True,
+                          doc="rad/s about each axle (number) or a world angular velocity [wx, wy, wz]"),
+        "body_spin": Key("vec3", (0.0, 0.0, 0.0), per_vehicle=True,
+                         doc="angular velocity of the whole vehicle, rad/s"),
+        "place_on_ground": Key("bool", False,
+                               doc="move each vehicle (all its groups) along z so that its lowest "
+                                   "point just touches the ground (H = 0 there), raising or "
+                                   "lowering it from initial.position"),
+    },
+    "control": {
+        "throttle": Key("schedule", 0.0, lo=-1.0, hi=1.0, per_vehicle=True,
+                        doc="drive command in [-1, 1] (torque throttle * vehicle.max_drive_torque "
+                            "on the driven wheels): a number or a schedule {t = [...], value = [...]}"),
+        "brake": Key("schedule", 0.0, lo=0.0, hi=1.0, per_vehicle=True,
+                     doc="brake command in [0, 1] (up to brake * vehicle.max_brake_torque on the "
+                         "braked wheels): a number or a schedule"),
+        "steer": Key("schedule", 0.0, lo=-1.0, hi=1.0, per_vehicle=True,
+                     doc="steering command in [-1, 1] (+: left; angle steer * "
+                         "vehicle.max_steer_angle): a number or a schedule"),
+        "throttle_delay": Key("float", 0.0, per_vehicle=True,
+                              doc="shift of the throttle schedule's times, s (a sweep may vary it)"),
+        "brake_delay": Key("float", 0.0, per_vehicle=True, doc="shift of the brake schedule's times, s"),
+        "steer_delay": Key("float", 0.0, per_vehicle=True, doc="shift of the steer schedule's times, s"),
+        "throttle_scale": Key("float", 1.0, per_vehicle=True,
+                              doc="factor on the throttle schedule's values (then clipped to [-1, 1])"),
+        "brake_scale": Key("float", 1.0, per_vehicle=True,
+                           doc="factor on the brake schedule's values (then clipped to [0, 1])"),
+        "steer_scale": Key("float", 1.0, per_vehicle=True,
+                           doc="factor on the steer schedule's values (then clipped to [-1, 1])"),
+        "wheel_torque": Key("torque", 0.0, per_vehicle=True,
+                            doc="extra drive torque per wheel, N m (number or list of 4), added "
+                                "to the throttle's"),
+        "drive": Key("str", "axle", choices=("axle", "external_world_y"),
+                     doc="axle: about each axle, reaction on the body; external_world_y: the "
+                         "original scripts' torque about world +y on the wheels only"),
+    },
+}
+SECTIONS = tuple(SCHEMA) + ("sweep",)
+
+
+def _suggest(name: str, options) -> str:
+    hint = difflib.get_close_matches(name, list(options), n=1, cutoff=0.5)
+    return f" (did you mean '{hint[0]}'?)" if hint else ""
+
+
+def _check_number(v, spec: Key, where: str, integer: bool = False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise SceneError(f"{where} = {v!r}: expected a {'whole number' if integer else 'number'}, "
+                         f"{spec.range_text()}")
+    if integer and (isinstance(v, float) and not v.is_integer()):
+        raise SceneError(f"{where} = {v!r}: expected a whole number, {spec.range_text()}")
+    if not math.isfinite(v):
+        raise SceneError(f"{where} = {v!r}: must be finite")
+    bad = (spec.lo is not None and (v <= spec.lo if spec.lo_open else v < spec.lo)) or (
+        spec.hi is not None and v > spec.hi)
+    if bad:
+        raise SceneError(f"{where} = {v!r}: out of range, must be {spec.range_text()}")
+    return int(v) if integer else float(v)
+
+
+def check_value(v, spec: Key, where: str):
+    """Convert and check one value against its :class:`Key`; raise :class:`SceneError`."""
+    k = spec.kind
+    if k == "float":
+        return _check_number(v, spec, where)
+    if k == "int":
+        return _check_number(v, spec, where, integer=True)
+    if k == "bool":
+        if not isinstance(v, bool):
+            raise SceneError(f"{where} = {v!r}: expected true or false")
+        return v
+    if k == "str":
+        if not isinstance(v, str):
+            raise SceneError(f"{where} = {v!r}: expected a string, {spec.range_text() if spec.choices else ''}")
+        if spec.choices and v not in spec.choices:
+            raise SceneError(f"{where} = {v!r}: must be {spec.range_text()}{_suggest(v, spec.choices)}")
+        return v
+    if k == "vec3" or (k == "spin" and isinstance(v, (list, tuple))):
+        if not isinstance(v, (list, tuple)) or len(v) != 3:
+            raise SceneError(f"{where} = {v!r}: expected a list of 3 numbers")
+        return tuple(_check_number(c, Key("float", 0), f"{where}[{i}]") for i, c in enumerate(v))
+    if k == "spin":
+        return _check_number(v, spec, where)
+    if k == "torque":
+        if isinstance(v, (list, tuple)):
+            if len(v) != 4:
+                raise SceneError(f"{where} = {v!r}: expected a number or a list of 4 numbers")
+            return tuple(_check_number(c, Key("float", 0), f"{where}[{i}]") for i, c in enumerate(v))
+        return _check_number(v, spec, where)
+    if k == "schedule":
+        if isinstance(v, dict):
+            return _check_schedule(v, spec, where)
+        return _check_number(v, spec, where)
+    raise AssertionError(k)
+
+
+MAX_KNOTS = 64
+
+
+def _check_schedule(v: dict, spec: Key, where: str) -> dict:
+    """``{t = [...], value = [...]}``: as many times as values (1 to MAX_KNOTS), times
+    finite and increasing, values within the key's range."""
+    extra = sorted(set(v) - {"t", "value"})
+    if extra:
+        raise SceneError(f"{where}: unknown key {extra[0]!r} in a schedule{_suggest(extra[0], ['t', 'value'])}; "
+                         f"a schedule is {{t = [times, s], value = [values]}}")
+    if "t" not in v or "value" not in v:
+        raise SceneError(f"{where}: a schedule needs both t = [...] and value = [...]")
+    t, val = v["t"], v["value"]
+    if not isinstance(t, list) or not isinstance(val, list) or len(t) != len(val) or not 1 <= len(t) <= MAX_KNOTS:
+        raise SceneError(f"{where}: t and value must be lists of the same length, 1 to {MAX_KNOTS} "
+                         f"(got {len(t) if isinstance(t, list) else t!r} and "
+                         f"{len(val) if isinstance(val, list) else val!r})")
+    ts = [_check_number(x, Key("float", 0.0), f"{where}.t[{i}]") for i, x in enumerate(t)]
+    vs = [_check_number(x, spec, f"{where}.value[{i}]") for i, x in enumerate(val)]
+    for i in range(1, len(ts)):
+        if not ts[i] > ts[i - 1]:
+            raise SceneError(f"{where}.t = {ts}: times must increase (t[{i}] = {ts[i]} is not > {ts[i - 1]})")
+    return {"t": ts, "value": vs}
+
+
