@@ -1,0 +1,132 @@
+"""Run the manoeuvre scenes and print their checks against textbook figures.
+
+    python tools/manoeuvres.py [--out docs/img] [--runs runs]
+
+braking: stopping distance against v^2 / (2 mu g); circle: the rear axle's path radius
+against L / tan(delta), also at higher speeds (motor limit 2 and 4 rad/s); step_steer: yaw
+rate against time; park_on_slope: creep in 5 s. Writes each scene's run folder (speed.png,
+path.png) and docs/img/circle_path.png, docs/img/step_steer_yaw.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run(name: str, runs: Path, *sets: str, tag: str = "") -> dict:
+    out = runs / (name + tag)
+    t = time.perf_counter()
+    args = [sys.executable, "-m", "taichi_vehicle", "run", name, "--out", str(out), "--quiet"]
+    for s in sets:
+        args += ["--set", s]
+    r = subprocess.run(args, capture_output=True, text=True, cwd=ROOT)
+    if r.returncode != 0:
+        raise SystemExit(r.stderr)
+    d = dict(np.load(out / "trajectory.npz"))
+    d["_wall"] = time.perf_counter() - t
+    d["_out"] = out
+    d["_summary"] = json.loads((out / "summary.json").read_text())
+    return d
+
+
+def circle_radius(P: np.ndarray) -> float:
+    A = np.c_[2 * P, np.ones(len(P))]
+    cx, cy, c = np.linalg.lstsq(A, (P ** 2).sum(1), rcond=None)[0]
+    return float(np.sqrt(c + cx * cx + cy * cy))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default=str(ROOT / "docs" / "img"))
+    ap.add_argument("--runs", default=str(ROOT / "runs"))
+    a = ap.parse_args(argv)
+    runs, img = Path(a.runs), Path(a.out)
+    img.mkdir(parents=True, exist_ok=True)
+    from taichi_vehicle.runtime import cpu_model
+    print(f"CPU: {cpu_model()}")
+    res = {}
+
+    d = run("braking", runs)
+    t, x, vx = d["t"], d["body_com"][:, 0, 0], d["body_vel"][:, 0, 0]
+    i = int(np.searchsorted(t, 2.0))
+    j = i + int(np.argmax(vx[i:] <= 0.0))
+    sc = d["_summary"]["scene"]
+    theory = vx[i] ** 2 / (2 * sc["ground"]["friction"] * sc["vehicle"]["gravity"])
+    res["braking"] = {"v0": float(vx[i]), "distance": float(x[j] - x[i]), "theory": float(theory),
+                      "ratio": float((x[j] - x[i]) / theory)}
+    print(f"braking: from {vx[i]:.3f} m/s stops in {x[j] - x[i]:.3f} m; v^2/(2 mu g) = {theory:.3f} m "
+          f"(ratio {(x[j] - x[i]) / theory:.3f}); {d['_wall']:.1f} s")
+
+    res["circle"] = []
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 6), dpi=110)
+    for ws in (1.0, 2.0, 4.0):
+        d = run("circle", runs, f"vehicle.max_wheel_speed={ws}", "run.duration=12", tag=f"_{ws:g}")
+        sc = d["_summary"]["scene"]
+        hl = sc["vehicle"]["half_length"]
+        rear = d["body_com"][:, 0] + np.einsum("fij,j->fi", d["body_R"][:, 0], [-hl, 0.0, 0.0])
+        sel = d["t"] > 2.0
+        r = circle_radius(rear[sel, :2])
+        theory = 2 * hl / np.tan(np.radians(sc["vehicle"]["max_steer_angle"]))
+        speed = float(np.linalg.norm(d["body_vel"][sel, 0], axis=-1).mean())
+        res["circle"].append({"max_wheel_speed": ws, "speed": speed, "radius": r, "theory": float(theory),
+                              "ratio": r / theory})
+        print(f"circle at {speed:.2f} m/s: rear-axle radius {r:.3f} m, L/tan(delta) = {theory:.3f} m "
+              f"(ratio {r / theory:.3f}); {d['_wall']:.1f} s")
+        ax.plot(rear[:, 0], rear[:, 1], lw=1, label=f"{speed:.2f} m/s: R = {r:.2f} m")
+    th = np.linspace(0, 2 * np.pi, 200)
+    ax.plot(theory * np.sin(th), theory * (1 - np.cos(th)), "k:", lw=1, label=f"L/tan(delta) = {theory:.2f} m")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title("circle: rear axle path, 30 deg Ackermann steer")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(img / "circle_path.png")
+    plt.close(fig)
+
+    d = run("step_steer", runs)
+    t, yaw_rate = d["t"], d["body_omega"][:, 0, 2]
+    speed = np.linalg.norm(d["body_vel"][:, 0], axis=-1)
+    late = t > 4.0
+    res["step_steer"] = {"steady_yaw_rate": float(yaw_rate[late].mean()), "speed": float(speed[late].mean())}
+    k = int(np.argmax(yaw_rate > 0.9 * yaw_rate[late].mean()))
+    print(f"step steer: steady yaw rate {yaw_rate[late].mean():.3f} rad/s at {speed[late].mean():.2f} m/s, "
+          f"90 % reached {t[k] - 2.0:.2f} s after the step; {d['_wall']:.1f} s")
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+    ax.plot(t, yaw_rate, lw=1)
+    ax.axvline(2.0, color="k", lw=0.8, ls=":")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("yaw rate (rad/s)")
+    ax.set_title("step steer: 15 deg at t = 2 s (300 deg/s)")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(img / "step_steer_yaw.png")
+    plt.close(fig)
+
+    d = run("park_on_slope", runs)
+    t, com = d["t"], d["body_com"][:, 0]
+    i = int(np.searchsorted(t, 1.0))
+    creep = float(np.linalg.norm(com[-1] - com[i]))
+    res["park_on_slope"] = {"creep_5s_m": creep}
+    print(f"park on slope: creep {creep * 1000:.2f} mm in 5 s; {d['_wall']:.1f} s")
+    shutil.copy(runs / "circle_1" / "path.png", img / "circle_path_cli.png")
+    print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
