@@ -2,6 +2,7 @@
 with a GroundExpressionError (a SceneError through the scene layer, ``error: ...`` and exit
 2 from the command line) naming what is wrong and where, or works end to end."""
 
+import ast
 import hashlib
 import time
 from pathlib import Path
@@ -170,8 +171,18 @@ def test_command_line_reports_a_bad_ground_without_a_traceback(tmp_path, capsys)
 # ------------------------------------------------------------------ the cache
 def test_cache_name_follows_the_generator_and_skips_sympy_checks_once_written(cache, f64):
     g = parse_ground("z - 0.25*cos(3*x)*sin(y)", ())
-    digest = hashlib.sha256(Path(gexpr.__file__).read_bytes()).hexdigest()[:8]
-    assert gcompile.module_name(g).endswith(f"_{digest}")        # changed expr.py: new name
+    mods = gcompile.GENERATOR_MODULES
+    hashed = {m.__name__.rpartition(".")[2] for m in mods}
+    assert {"parse", "symbolic", "codegen"} <= hashed
+    for m in mods:                  # what the generator imports from the package is hashed too
+        for node in ast.walk(ast.parse(Path(m.__file__).read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level and node.module != "compile":
+                assert node.module in hashed, (m.__name__, node.module)
+    h = hashlib.sha256()
+    for m in mods:
+        h.update(hashlib.sha256(Path(m.__file__).read_bytes()).digest())
+    digest = h.hexdigest()[:8]
+    assert gcompile.module_name(g).endswith(f"_{digest}")        # changed generator: new name
     assert not gcompile.is_cached(g)
     ground_module(g)
     assert gcompile.is_cached(g) and (cache / "grounds" / f"{gcompile.module_name(g)}.py").is_file()

@@ -17,13 +17,22 @@ import sys
 import tempfile
 from pathlib import Path
 
-from . import expr as _expr
-from .expr import GroundExpr, taichi_source
+from . import codegen, errors, grammar, parse, rules, symbolic
+from .codegen import taichi_source
+from .parse import GroundExpr
+
+# Every module whose code determines the generated source (the whitelist and limits, the
+# messages, the parser and its checks, the SymPy form and the printer): a change in any of
+# them names new modules. A module they import from this package belongs here too.
+GENERATOR_MODULES = (rules, errors, grammar, parse, symbolic, codegen)
 
 
 @functools.lru_cache(maxsize=None)
 def _generator_hash() -> str:
-    return hashlib.sha256(Path(_expr.__file__).read_bytes()).hexdigest()[:8]
+    h = hashlib.sha256()
+    for m in GENERATOR_MODULES:
+        h.update(hashlib.sha256(Path(m.__file__).read_bytes()).digest())
+    return h.hexdigest()[:8]
 
 
 def cache_root() -> Path:
@@ -39,14 +48,14 @@ def cache_dir() -> Path:
 
 
 def module_name(g: GroundExpr, fast_trig: bool = False) -> str:
-    """The module's name: the expression's key and the generator's hash (a changed
-    ``expr.py`` names new modules, so a cached one is never stale)."""
+    """The module's name: the expression's key and the generator's hash (a change in any
+    of :data:`GENERATOR_MODULES` names new modules, so a cached one is never stale)."""
     return f"taichi_vehicle_ground_{g.key}_{_generator_hash()}{'_fast' if fast_trig else ''}"
 
 
 def is_cached(g: GroundExpr) -> bool:
     """Whether a module of ``g`` was written by this generator: it passed every check of
-    :func:`~taichi_vehicle.ground.expr.parse_ground`, the symbolic ones included."""
+    :func:`~taichi_vehicle.ground.parse.parse_ground`, the symbolic ones included."""
     try:
         root = cache_root()
         return any((root / f"{module_name(g, fast)}.py").is_file() for fast in (False, True))

@@ -1,0 +1,267 @@
+"""Safe parsing of ground expressions H(x, y, z; params): :func:`parse_ground`.
+
+A ground expression is a string such as ``"z - A*cos(k*x)"``. It is parsed by a small
+parser of its own over Python's tokens (never ``eval``; the grammar is that of Python's
+arithmetic: numbers, names, ``+ - * / **``, signs, parentheses and calls), checked
+against a whitelist of names, numbers, operators and math functions, converted to a
+SymPy expression, differentiated symbolically, reduced by common-subexpression
+elimination and printed as Taichi (``ti.func``) and NumPy source code. Anything outside
+the grammar is diagnosed with Python's :mod:`ast`, so the error names the construct
+(``Attribute``, ``Subscript``, ``Lambda``, ...).
+
+The steps live in modules of their own: the whitelist and the limits in
+:mod:`~taichi_vehicle.ground.rules`, the token parser in :mod:`~taichi_vehicle.ground.grammar`,
+the checked tree, its constant folding and :class:`GroundExpr` here, the SymPy form and its
+checks in :mod:`~taichi_vehicle.ground.symbolic`, the printing of Taichi and NumPy source in
+:mod:`~taichi_vehicle.ground.codegen` and forward differentiation without SymPy in
+:mod:`~taichi_vehicle.ground.dual`.
+
+Limits
+------
+Each is checked by :func:`parse_ground` and refused with a :class:`GroundExpressionError`
+(a ``ValueError``; the scene layer turns it into a ``SceneError``) that names the limit
+or the offending token, its column and the expression:
+
+``MAX_CHARS`` = 50,000
+    characters of text (a 1,000-term sum ``0.001*sin(1*x) + ...`` is ~21,000).
+``MAX_NODES`` = 10,000
+    nodes of the parsed tree: each number, name, sign, power, call and each chain
+    ``a + b - c ...`` or ``a * b / c ...`` counts one (a 1,000-term sum of
+    ``c*sin(k*x)`` is ~6,000).
+``MAX_DEPTH`` = 32
+    levels of nesting: parentheses, function arguments and power exponents inside one
+    another. A chain ``a + b - c + ...`` or ``a * b / c * ...`` is one level however
+    long, and signs (``--x``) add none, so sums and products of many terms are fine.
+``MAX_EXPONENT`` = 64
+    the largest magnitude of a constant exponent (a number, ``pi``, ``e`` or an
+    expression of them): ``x**64`` is allowed, ``x**65``, ``2**2**2**2**2`` (an exponent
+    of 65536) and ``9**9**9`` are not. A non-constant exponent (``x**y``) is not bounded.
+``MAX_EXPONENT_PRODUCT`` = 4096
+    the product of the constant exponents (those above 1 in magnitude) of powers nested
+    in one another's base: ``(x**64)**64`` is allowed, ``((x**64)**64)**2`` is not
+    (SymPy would expand ``((2*x)**64)**64**...`` into huge integers).
+
+Constant subexpressions (no x, y, z or parameter in them) are evaluated in float64
+before SymPy sees anything: each must be a finite real number, so ``1e400`` (infinite
+as a float), ``1/0``, ``10.0**400``, ``exp(1000)``, ``log(0)``, ``sqrt(-1)`` and
+``acos(2)`` are refused naming the subexpression, and H must depend on z (``H = "x"`` or
+``"0"`` are refused). Then the SymPy form of H and of its gradient is checked (finite,
+real, depending on z: see :mod:`~taichi_vehicle.ground.symbolic`), in :func:`parse_ground`
+unless the generated module of the expression is already in the cache, or on first use
+of :attr:`GroundExpr.H`.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import math
+from dataclasses import dataclass, field
+
+from .errors import GroundExpressionError, _Problem, _short
+from .grammar import _N, _diagnose, _Parser, _tokens, _Unexpected
+from .rules import (CONSTANTS, COORDS, FUNCTIONS, MAX_CHARS, MAX_DEPTH,  # noqa: F401 (the limits)
+                    MAX_EXPONENT, MAX_EXPONENT_PRODUCT, MAX_NODES, _CONST_VALUES, _MATH)
+
+
+@functools.lru_cache(maxsize=256)
+def _parse(src: str, param_names: tuple) -> _N:
+    """The checked tree of ``src`` (already stripped); raises :class:`_Problem`."""
+    if len(src) > MAX_CHARS:
+        raise _Problem(f"too long: {len(src)} characters, more than MAX_CHARS = {MAX_CHARS}")
+    names = set(COORDS) | set(param_names)
+    allowed = sorted(names | set(CONSTANTS))
+    toks = _tokens(src)
+    if toks is None:
+        raise _diagnose(src, None, names, allowed)
+    try:
+        tree = _Parser(src, toks, names, allowed).parse()
+    except _Unexpected as exc:
+        raise _diagnose(src, exc.tok, names, allowed) from None
+    used: set = set()
+    _fold(tree, 1.0, used)
+    unused = [n for n in param_names if n not in used]
+    if unused:
+        raise _Problem(f"parameter(s) {', '.join(unused)} given but not used")
+    if "z" not in used:
+        raise _Problem("H does not depend on z: the ground is the surface H(x, y, z) = 0 "
+                       "(H < 0 below it), e.g. H = \"z - sin(x)\" for z = sin(x)")
+    return tree
+
+
+def _fold(n: _N, power: float, used: set):
+    """The float64 value of a constant node (None where it depends on x, y, z or a
+    parameter), after checking exponents against the limits; collects the names used.
+    ``power`` is the product of the constant exponents of the powers ``n`` is in the base of."""
+    k = n.kind
+    if k == "num":
+        return float(n.a)
+    if k == "name":
+        used.add(n.a)
+        return _CONST_VALUES.get(n.a)
+    if k == "pow":
+        base, ex = n.kids
+        ev = _fold(ex, 1.0, used)
+        if ev is not None and abs(ev) > MAX_EXPONENT:
+            raise _Problem(f"exponent {ev:.6g} larger than MAX_EXPONENT = {MAX_EXPONENT} in "
+                           "magnitude:", n.start, n.end)
+        power *= max(1.0, abs(ev)) if ev is not None else 1.0
+        if power > MAX_EXPONENT_PRODUCT:
+            raise _Problem(f"nested powers with exponents multiplying to {power:.6g}, more than "
+                           f"MAX_EXPONENT_PRODUCT = {MAX_EXPONENT_PRODUCT}:", n.start, n.end)
+        bv = _fold(base, power, used)
+        if bv is None or ev is None:
+            return None
+        return _value(lambda: bv ** ev, n)
+    vals = [_fold(c, power, used) for c in n.kids]
+    if any(v is None for v in vals):
+        if k in ("add", "mul") and vals[0] is not None and vals[1] is not None:
+            m = next(i for i, v in enumerate(vals) if v is None)     # a constant prefix is a
+            head = _N(k, n.a[:m], n.kids[:m], n.start, n.kids[m - 1].end)   # subexpression
+            _fold(head, power, set())
+        return None
+    if k == "neg":
+        return -vals[0]
+    if k == "call":
+        return _value(lambda: _MATH[n.a](*vals), n)
+    if k == "add":
+        return _value(lambda: math.fsum(v if s == "+" else -v for s, v in zip(n.a, vals)), n)
+
+    def product():
+        r = vals[0]
+        for op, v in zip(n.a[1:], vals[1:]):
+            r = r * v if op == "*" else r / v
+        return r
+    return _value(product, n)
+
+
+def _value(fn, n: _N) -> float:
+    try:
+        v = fn()
+    except ZeroDivisionError:
+        raise _Problem("division by zero in the constant", n.start, n.end) from None
+    except OverflowError:
+        v = math.inf
+    except ValueError:
+        raise _Problem("the constant is undefined (math domain error):", n.start, n.end) from None
+    if isinstance(v, complex):
+        raise _Problem("the constant is not a real number:", n.start, n.end)
+    if math.isnan(v):
+        raise _Problem("the constant is undefined (not a number):", n.start, n.end)
+    if not math.isfinite(v):
+        raise _Problem("the constant overflows float64 (beyond +-1.8e308):", n.start, n.end)
+    return v
+
+
+def _canonical(n: _N) -> str:
+    """The tree as text, without spacing or parentheses (what :attr:`GroundExpr.key` hashes)."""
+    if n.kind == "num":
+        return f"{type(n.a).__name__[0]}{n.a!r}"
+    if n.kind == "name":
+        return n.a
+    head = n.a if n.kind == "call" else n.kind + ("".join(n.a) if n.a else "")
+    return f"{head}(" + ",".join(_canonical(c) for c in n.kids) + ")"
+
+
+@dataclass(frozen=True)
+class GroundExpr:
+    """A parsed and checked ground expression.
+
+    ``param_names`` fixes the order of the per-vehicle parameter vector ``p``. The
+    symbolic form (``H``, its gradient ``grad`` and ``symbols``, SymPy objects) is built
+    on first use.
+    """
+
+    source: str
+    param_names: tuple[str, ...]
+    where: str = field(default="ground.H", compare=False, repr=False)
+    _cache: dict = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def tree(self) -> _N:
+        """The parsed tree (chains of + - and * / as one n-ary node each)."""
+        try:
+            return _parse(self.source, self.param_names)
+        except _Problem as p:
+            raise p.error(self.where, self.source) from None
+
+    @property
+    def key(self) -> str:
+        """A hash naming the compiled code: the expression's syntax tree (spacing and
+        redundant parentheses do not matter) and the parameter order."""
+        text = f"{_canonical(self.tree)}|{','.join(self.param_names)}"
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def _symbolic(self) -> dict:
+        if not self._cache:
+            try:
+                form = _symbolic_form(self.source, self.param_names)
+            except _Problem as p:
+                raise p.error(self.where, self.source) from None
+            used = {s.name for s in form["H"].free_symbols}
+            unused = [n for n in self.param_names if n not in used]
+            if unused:      # e.g. "z + 0*A": used in the text, gone from the expression
+                raise GroundExpressionError(
+                    f"{self.where}: parameter(s) {', '.join(unused)} given but not used in "
+                    f"H = \"{_short(self.source, 160)}\"")
+            self._cache.update(form)
+        return self._cache
+
+    @property
+    def H(self):
+        return self._symbolic()["H"]
+
+    @property
+    def grad(self):
+        return self._symbolic()["grad"]
+
+    @property
+    def symbols(self) -> dict:
+        return self._symbolic()["symbols"]
+
+
+def parse_ground(source: str, param_names, where: str = "ground.H",
+                 symbolic: bool | None = None) -> GroundExpr:
+    """Parse and check ``source``; return a :class:`GroundExpr`.
+
+    ``param_names`` are the names the expression may use besides x, y, z, pi, e
+    and the whitelisted functions. Raises :class:`GroundExpressionError` naming
+    the offending token or the limit (see the module's docstring) on anything else.
+
+    ``symbolic``: also check the SymPy form of H and its gradient (finite, real, depends
+    on z): True always, False never (then the first use of ``.H`` does), None (default)
+    unless the expression's generated module is already cached (checked when written).
+    """
+    if not isinstance(source, str):
+        raise GroundExpressionError(f"{where}: must be a string expression of x, y, z, "
+                                    f"not {type(source).__name__}")
+    if not source.strip():
+        raise GroundExpressionError(f"{where}: empty expression: H must be an expression of "
+                                    "x, y, z such as \"z - 0.1*sin(x)\" (leave ground.H out to "
+                                    "use ground.kind)")
+    param_names = tuple(param_names)
+    for name in param_names:
+        if not name.isidentifier() or name in COORDS or name in CONSTANTS or name in FUNCTIONS:
+            raise GroundExpressionError(f"{where}: parameter name '{name}' is not allowed")
+    src = source.strip()
+    try:
+        _parse(src, param_names)
+    except _Problem as p:
+        raise p.error(where, src) from None
+    g = GroundExpr(src, param_names, where)
+    if symbolic or symbolic is None and not _is_cached(g):
+        try:
+            _symbolic_form(src, param_names)
+        except _Problem as p:
+            raise p.error(where, src) from None
+    return g
+
+
+def _is_cached(g: GroundExpr) -> bool:
+    from .compile import is_cached     # compile imports this module
+    return is_cached(g)
+
+
+def _symbolic_form(src: str, param_names: tuple) -> dict:
+    from .symbolic import _symbolic_form     # symbolic imports this module
+    return _symbolic_form(src, param_names)
