@@ -73,7 +73,8 @@ def main(argv=None) -> int:
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(6, 6), dpi=110)
     for ws in (1.0, 2.0, 4.0):
-        d = run("circle", runs, f"vehicle.max_wheel_speed={ws}", "run.duration=12", tag=f"_{ws:g}")
+        d = run("circle", runs, f"vehicle.max_wheel_speed={ws}", "run.duration=12",
+                f"vehicle.max_drive_torque={0.5 if ws <= 1 else 2.0}", tag=f"_{ws:g}")
         sc = d["_summary"]["scene"]
         hl = sc["vehicle"]["half_length"]
         rear = d["body_com"][:, 0] + np.einsum("fij,j->fi", d["body_R"][:, 0], [-hl, 0.0, 0.0])
@@ -87,7 +88,9 @@ def main(argv=None) -> int:
               f"(ratio {r / theory:.3f}); {d['_wall']:.1f} s")
         ax.plot(rear[:, 0], rear[:, 1], lw=1, label=f"{speed:.2f} m/s: R = {r:.2f} m")
     th = np.linspace(0, 2 * np.pi, 200)
-    ax.plot(theory * np.sin(th), theory * (1 - np.cos(th)), "k:", lw=1, label=f"L/tan(delta) = {theory:.2f} m")
+    x0, y0 = rear[0, 0], rear[0, 1]                  # the same start for every run
+    ax.plot(x0 + theory * np.sin(th), y0 + theory * (1 - np.cos(th)), "k:", lw=1,
+            label=f"L/tan(delta) = {theory:.2f} m")
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
