@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import subprocess
 import sys
 import time
@@ -126,7 +125,6 @@ def main(argv=None) -> int:
     creep = float(np.linalg.norm(com[-1] - com[i]))
     res["park_on_slope"] = {"creep_5s_m": creep}
     print(f"park on slope: creep {creep * 1000:.2f} mm in 5 s; {d['_wall']:.1f} s")
-    shutil.copy(runs / "circle_1" / "path.png", img / "circle_path_cli.png")
     print(json.dumps(res))
     return 0
 
