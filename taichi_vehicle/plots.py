@@ -58,6 +58,7 @@ def speed_plot(path, speed: np.ndarray, t: np.ndarray, title: str = "", vehicles
     fig.tight_layout()
     with atomic_path(path, ".png") as tmp:
         fig.savefig(tmp, format="png")
+    return fig
 
 
 def path_plot(path, com: np.ndarray, title: str = "", vehicles=None):

@@ -212,3 +212,16 @@ def test_trajectory_has_pose_angular_velocity_and_contacts(tmp_path):
     fn = d["wheel_normal_force"][:, 0].sum(axis=1)
     assert d["wheel_contact"][:, 0].any(axis=0).all()
     assert fn[d["t"] > 0.5].mean() == pytest.approx(1.4 * 9.8, rel=0.15)
+
+
+def test_speed_plot_is_against_seconds_and_marks_divergence(tmp_path):
+    from taichi_vehicle.plots import speed_plot
+    t = np.linspace(0.0, 2.0, 101)
+    speed = np.vstack([np.sin(t), np.where(t < 1.2, t, np.nan)]).T
+    fig = speed_plot(tmp_path / "s.png", speed, t, diverged_t=np.array([np.nan, 1.2]))
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "time (s)" and ax.get_xlim()[1] == pytest.approx(2.1, abs=0.2)
+    labels = ax.get_legend_handles_labels()[1]
+    assert labels == ["vehicle 0", "vehicle 1 (diverged at 1.2 s)"]
+    assert any(list(line.get_xdata()) == [1.2] and line.get_marker() == "x" for line in ax.lines)
+    assert (tmp_path / "s.png").stat().st_size > 1000
