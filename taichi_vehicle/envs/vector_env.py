@@ -1,0 +1,434 @@
+"""VehicleVectorEnv: a Gymnasium vector environment over ONE Simulator batch.
+
+Every sub-environment is one vehicle of a single :class:`taichi_vehicle.Simulator` batch.
+A control step sets the batch's commands (``Control.set``) and advances all vehicles
+``substeps`` physics steps in one kernel launch (``Simulator.step``); vehicles whose
+episode ended are put back alone (``Simulator.reset_vehicles``: the same compiled kernel,
+the other vehicles untouched) with a new start and new ground parameters drawn from their
+own random stream. See docs/ENVS.md.
+
+Taichi is initialised lazily: if it is not initialised yet, the constructor calls
+``taichi_vehicle.init(arch="cpu", fp=fp or 32)``; if it is, the env takes it as given and
+runs at its precision (``fp``, if given, must then agree). Nothing here runs at import.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import gymnasium as gym
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+
+from .tasks import FLIP_COS, get_task
+
+ACTION_LOW = np.array([-1.0, 0.0, -1.0], dtype=np.float32)     # throttle, brake, steer
+ACTION_HIGH = np.array([1.0, 1.0, 1.0], dtype=np.float32)
+OBS_LIMIT = 1000.0        # observations are clipped to [-OBS_LIMIT, OBS_LIMIT]
+# ground height samples: x forward, y left of the vehicle's heading, metres
+DEFAULT_HEIGHT_GRID = tuple((x, y) for x in (-3.0, -1.5, 0.0, 1.5, 3.0) for y in (-1.5, 0.0, 1.5))
+BASE_FEATURES = (
+    ("velocity_body", 3), ("angular_velocity_body", 3), ("gravity_body", 3), ("wheel_spin", 4),
+    ("wheel_contact", 4), ("steer_angle", 1))
+
+
+def taichi_ready() -> bool:
+    """True when Taichi has been initialised (``ti.init``) in this process."""
+    import taichi as ti
+
+    return ti.lang.impl.get_runtime().prog is not None
+
+
+def ensure_taichi(fp: int | None = None, arch: str = "cpu") -> int:
+    """Initialise Taichi if it is not yet (``taichi_vehicle.init(arch, fp or 32)``) and
+    return the precision it runs at (32 or 64). If it is initialised already, it is taken
+    as given; an ``fp`` that disagrees with it is a ValueError (initialising again would
+    invalidate every other field and simulator of the process)."""
+    import taichi as ti
+
+    import taichi_vehicle as tv
+
+    if fp is not None and int(fp) not in (32, 64):
+        raise ValueError(f"fp = {fp!r}: must be 32, 64 or None")
+    if not taichi_ready():
+        tv.init(arch=arch, fp=int(fp or 32))
+    have = 32 if ti.lang.impl.get_runtime().default_fp == ti.f32 else 64
+    if fp is not None and int(fp) != have:
+        raise ValueError(f"fp = {fp}: Taichi is already initialised with float{have}; "
+                         f"pass fp=None (or {have}) to use it as it is")
+    return have
+
+
+def _as_mode(mode) -> AutoresetMode:
+    if isinstance(mode, AutoresetMode):
+        return mode
+    for m in AutoresetMode:
+        if str(mode).lower() in (m.value.lower(), m.name.lower()):
+            return m
+    raise ValueError(f"autoreset_mode = {mode!r}: must be one of {[m.name for m in AutoresetMode]}")
+
+
+class VehicleVectorEnv(VectorEnv):
+    """``num_envs`` vehicles of one task in one Simulator batch (Gymnasium 1.x vector env).
+
+    Args:
+        num_envs: vehicles in the batch (B).
+        task: a task name (``taichi_vehicle.envs.TASKS``: CrossCrest, Climb, HoldSpeed,
+            Park) or a :class:`~taichi_vehicle.envs.tasks.Task`.
+        render_mode: None or ``"rgb_array"`` (:meth:`render` returns one (H, W, 3) uint8
+            top-down image of the batch).
+        autoreset_mode: ``AutoresetMode.NEXT_STEP`` (default), ``SAME_STEP`` or
+            ``DISABLED`` (or their names).
+        max_episode_steps: control steps after which an episode is truncated (default:
+            the task's).
+        dt: physics time step, s (default 1e-3, stable for the tasks' vehicle).
+        substeps: physics steps per control step, all in one launch (default 20: 50 Hz).
+        fp: 32, 64 or None (see :func:`ensure_taichi`; default float32 when this env
+            initialises Taichi).
+        height_grid: (n, 2) offsets (x forward, y left, m) of the ground-height samples.
+        vehicle_ids: the random stream id of each row (default ``range(num_envs)``):
+            row j's episodes are drawn from ``np.random.default_rng([seed, vehicle_ids[j]])``,
+            so vehicle i of any batch is the same as a one-vehicle env with
+            ``vehicle_ids=[i]`` and the same seed.
+        scene_overrides: extra dotted scene overrides (e.g. ``{"ground.friction": 0.7}``).
+        lanes: SIMD lanes of the Simulator (default: its own choice).
+        render_size: (width, height) of rendered frames, pixels.
+        render_vehicles: how many vehicles (the first rows) :meth:`render` draws.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50,
+                "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, task="CrossCrest", render_mode: str | None = None,
+                 autoreset_mode=AutoresetMode.NEXT_STEP, max_episode_steps: int | None = None,
+                 dt: float = 1e-3, substeps: int = 20, fp: int | None = None, height_grid=None,
+                 vehicle_ids=None, scene_overrides: dict | None = None, lanes: int | None = None,
+                 render_size=(480, 480), render_vehicles: int = 16):
+        import taichi_vehicle as tv
+
+        self.task = get_task(task)
+        self.num_envs = int(num_envs)
+        if self.num_envs < 1:
+            raise ValueError(f"num_envs = {num_envs}: must be >= 1")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode = {render_mode!r}: must be None or 'rgb_array'")
+        self.render_mode = render_mode
+        self.autoreset_mode = _as_mode(autoreset_mode)
+        self.max_episode_steps = int(max_episode_steps or self.task.max_episode_steps)
+        self.substeps = int(substeps)
+        if self.substeps < 1:
+            raise ValueError(f"substeps = {substeps}: must be >= 1")
+        self.dt = float(dt)
+        self.control_dt = self.dt * self.substeps
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode,
+                         "render_fps": int(round(1.0 / self.control_dt))}
+        B = self.num_envs
+        self.vehicle_ids = np.arange(B) if vehicle_ids is None else np.asarray(vehicle_ids, dtype=np.int64)
+        if self.vehicle_ids.shape != (B,) or (self.vehicle_ids < 0).any():
+            raise ValueError(f"vehicle_ids: expected {B} non-negative integers")
+        grid = np.asarray(DEFAULT_HEIGHT_GRID if height_grid is None else height_grid, dtype=float)
+        self.height_grid = grid.reshape(-1, 2)
+
+        # -- spaces ---------------------------------------------------------------------
+        n_obs = sum(n for _, n in BASE_FEATURES) + self.task.n_features + len(self.height_grid)
+        self.obs_names = ([f"{k}[{i}]" if n > 1 else k for k, n in BASE_FEATURES for i in range(n)]
+                          + list(self.task.feature_names)
+                          + [f"height[{x:g},{y:g}]" for x, y in self.height_grid])
+        self.single_observation_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (n_obs,), np.float32)
+        self.single_action_space = spaces.Box(ACTION_LOW, ACTION_HIGH, (3,), np.float32)
+        self.observation_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (B, n_obs), np.float32)
+        self.action_space = spaces.Box(np.tile(ACTION_LOW, (B, 1)), np.tile(ACTION_HIGH, (B, 1)),
+                                       (B, 3), np.float32)
+
+        # -- the simulator ---------------------------------------------------------------
+        self.fp = ensure_taichi(fp)
+        overrides = {**self.task.scene_overrides(), "run.dt": self.dt,
+                     "run.precision": f"f{self.fp}", **(scene_overrides or {})}
+        self.scene = tv.load_scene(self.task.scene, overrides)
+        self.ground_keys = [f"ground.params.{p}" for p in self.scene.ground_expr.param_names]
+        self.sim = tv.Simulator(self.scene, n_vehicles=B, lanes=lanes)
+        self.sim.compile()
+        from .heights import HeightSampler
+        self._heights = HeightSampler(self.scene, self.fp)
+        self._reader = self._fast_reader()
+
+        # -- per-vehicle bookkeeping -------------------------------------------------------
+        self._rngs: list[np.random.Generator] | None = None
+        self._ground_fixed: dict[str, np.ndarray] = {}      # options: ground params per vehicle
+        self._ts = {name: np.zeros(B) for name in ("prev", *self._value_names())}
+        self._elapsed = np.zeros(B, dtype=np.int64)
+        self._autoreset = np.zeros(B, dtype=bool)
+        self._done = np.zeros(B, dtype=bool)
+        self._episode = {k: np.zeros(B) for k in ("x", "y", "yaw")}
+        self._raw: dict | None = None
+        self._renderer = None
+        self.render_size = tuple(int(v) for v in render_size)
+        self.render_vehicles = int(render_vehicles)
+        self.closed = False
+
+    # ------------------------------------------------------------------ helpers
+    def _value_names(self):
+        return tuple(self.task.values)
+
+    def _fast_reader(self):
+        """A :class:`~.fastobs.StateReader` if its observation equals ``Simulator.observe``'s
+        exactly here, else None (then ``Simulator.observe`` is used)."""
+        from . import fastobs
+
+        try:
+            reader = fastobs.StateReader(self.sim)
+            return reader if fastobs.matches(self.sim, reader) else None
+        except Exception:            # noqa: BLE001 - any change of the simulator's internals
+            return None
+
+    def _sim_observe(self) -> dict:
+        if self._reader is not None:
+            from . import fastobs
+            try:
+                return fastobs.observe(self.sim, self._reader)
+            except Exception:        # noqa: BLE001
+                self._reader = None
+        return self.sim.observe()
+
+    def _observe_raw(self) -> dict:
+        """The simulator's observation dict plus ``heights`` (B, n) of the grid."""
+        from taichi_vehicle.observe import ground_heights
+
+        raw = self._sim_observe()
+        p, R = raw["position"], raw["R"]
+        h = self._heights(p, R, self.sim.batch.ground_params, self.height_grid).astype(np.float64)
+        # where the kernel's Newton iteration did not converge (in float32), NumPy's float64
+        bad = np.isnan(h).any(axis=1) & np.isfinite(p).all(axis=1) & np.isfinite(R).all(axis=(1, 2))
+        if bad.any():
+            h[bad] = ground_heights(self.sim, self.height_grid, position=p, R=R)[bad]
+        raw["heights"] = h
+        return raw
+
+    def _obs(self, raw: dict) -> np.ndarray:
+        """(B, D) float32 observations (layout: ``obs_names``); NaN -> 0, clipped to
+        +-OBS_LIMIT."""
+        R = raw["R"]
+        parts = (raw["velocity_body"], raw["angular_velocity_body"], -R[:, 2, :], raw["wheel_spin"],
+                 raw["wheel_contact"], raw["steer_angle"][:, None],
+                 self.task.features(self._ts, raw),
+                 raw["heights"] - raw["position"][:, 2:3])
+        obs = np.empty(self.observation_space.shape, dtype=np.float32)
+        c = 0
+        for p in parts:
+            obs[:, c:c + p.shape[1]] = p
+            c += p.shape[1]
+        with np.errstate(invalid="ignore"):
+            np.nan_to_num(obs, copy=False, nan=0.0, posinf=OBS_LIMIT, neginf=-OBS_LIMIT)
+            np.clip(obs, -OBS_LIMIT, OBS_LIMIT, out=obs)
+        return obs
+
+    def _check_actions(self, actions) -> np.ndarray:
+        """(B, 3) float64 actions: a wrong shape or a non-finite value is a ValueError,
+        values out of the action space are clipped."""
+        try:
+            a = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"actions: not an array of numbers ({exc})") from None
+        B = self.num_envs
+        if a.shape != (B, 3):
+            raise ValueError(f"actions: expected shape ({B}, 3) (throttle, brake, steer per vehicle), "
+                             f"got {a.shape}")
+        bad = ~np.isfinite(a)
+        if bad.any():
+            i, j = np.argwhere(bad)[0]
+            raise ValueError(f"actions: vehicle {i} has a non-finite {('throttle', 'brake', 'steer')[j]} "
+                             f"({a[i, j]})")
+        return np.clip(a, ACTION_LOW, ACTION_HIGH)
+
+    def _seed_streams(self, seed) -> None:
+        B = self.num_envs
+        if seed is None:
+            seed = int(np.random.SeedSequence().entropy % (2**63))
+        if isinstance(seed, (list, tuple, np.ndarray)):
+            if len(seed) != B:
+                raise ValueError(f"seed: a list of seeds must have num_envs = {B} entries")
+            # one seed per row, combined with the row's stream id
+            self._rngs = [np.random.default_rng([int(s), int(v)]) for s, v in zip(seed, self.vehicle_ids)]
+        else:
+            self._rngs = [np.random.default_rng([int(seed), int(v)]) for v in self.vehicle_ids]
+
+    def _set_options(self, options: dict) -> np.ndarray | None:
+        """Apply ``options`` (copied); return the reset mask (None: all)."""
+        options = dict(options or {})
+        B = self.num_envs
+        mask = options.pop("reset_mask", None)
+        if mask is not None:
+            mask = np.asarray(mask)
+            if mask.shape != (B,) or mask.dtype != np.bool_:
+                raise ValueError(f"options['reset_mask']: expected a bool array of shape ({B},)")
+            if not mask.any():
+                raise ValueError("options['reset_mask']: must reset at least one vehicle")
+        for key, value in options.items():
+            if key not in self.ground_keys:
+                raise ValueError(f"options: unknown key {key!r}; accepted: 'reset_mask' and the "
+                                 f"ground parameters {self.ground_keys} (arrays of {B} values, a "
+                                 f"number, or None to draw them at random again)")
+            if value is None:
+                self._ground_fixed.pop(key, None)
+                continue
+            arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (B,)).copy() \
+                if np.ndim(value) == 0 else np.asarray(value, dtype=np.float64)
+            if arr.shape != (B,) or not np.isfinite(arr).all():
+                raise ValueError(f"options[{key!r}]: expected a finite number or {B} finite values")
+            self._ground_fixed[key] = arr
+        return mask
+
+    def _reset_rows(self, mask: np.ndarray) -> None:
+        """New episodes for the vehicles of ``mask``: draw each one's start, ground and task
+        values from its stream, and put them back in the batch (``reset_vehicles``)."""
+        rows = np.flatnonzero(mask)
+        if rows.size == 0:
+            return
+        B = self.num_envs
+        pos = np.zeros((B, 3))
+        yaw = np.zeros(B)
+        ground = {k: np.zeros(B) for k in self.ground_keys}
+        for j in rows:
+            ep = self.task.sample(self._rngs[j])
+            for k, arr in self._ground_fixed.items():
+                ep[k] = float(arr[j])
+            ep = self.task.derive(ep)
+            pos[j] = (ep["x"], ep["y"], self.task.z0)
+            yaw[j] = ep["yaw"]
+            for k in self.ground_keys:
+                if k in ep:
+                    ground[k][j] = ep[k]
+                else:
+                    ground[k][j] = self.scene[k]
+            for name in self._value_names():
+                self._ts[name][j] = ep[name]
+            for k in ("x", "y", "yaw"):
+                self._episode[k][j] = ep[k]
+        self.sim.reset_vehicles(mask, per_vehicle={"initial.position": pos, "initial.yaw": yaw, **ground})
+        self._elapsed[rows] = 0
+        self._autoreset[rows] = False
+        self._done[rows] = False
+
+    # ------------------------------------------------------------------ Gymnasium API
+    def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
+        """Reset every vehicle (or those of ``options["reset_mask"]``) to a new episode.
+
+        ``seed``: an int (row j draws from ``default_rng([seed, vehicle_ids[j]])``), a list
+        of num_envs ints (row j: ``default_rng([seed[j], vehicle_ids[j]])``) or None
+        (continue the streams; fresh entropy at the first reset). ``options``: ground
+        parameters per vehicle, e.g. ``{"ground.params.A": array_B}`` (kept for every
+        later episode, autoresets included, until set again; None: random again), and
+        ``reset_mask`` (B,) bool. Returns ``(obs (B, D) float32, infos)``."""
+        super().reset(seed=None if isinstance(seed, (list, tuple, np.ndarray)) else seed)
+        mask = self._set_options(options)
+        if seed is not None or self._rngs is None:
+            self._seed_streams(seed)
+        if mask is None:
+            mask = np.ones(self.num_envs, dtype=bool)
+        self._reset_rows(mask)
+        raw = self._observe_raw()
+        self.task.begin(self._ts, mask, raw)
+        self._raw = raw
+        return self._obs(raw), {}
+
+    def step(self, actions):
+        """One control step of every vehicle: ``substeps`` physics steps in one launch.
+
+        Returns ``(obs (B, D) float32, rewards (B,) float64, terminations (B,) bool,
+        truncations (B,) bool, infos)``; infos has ``success`` and ``failure`` (B,) bool
+        (with their ``_success``/``_failure`` masks) and, in SAME_STEP mode, ``final_obs``
+        (an object array: the last observation of the vehicles that ended, None
+        elsewhere) and ``final_info``, with their masks."""
+        if self._rngs is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = self._check_actions(actions)
+        B = self.num_envs
+        mode = self.autoreset_mode
+        pending = self._autoreset.copy() if mode == AutoresetMode.NEXT_STEP else np.zeros(B, dtype=bool)
+        cmd = a.copy()
+        cmd[pending] = 0.0                    # NEXT_STEP: the action of a resetting vehicle is ignored
+        sim = self.sim
+        sim.control.set(throttle=cmd[:, 0], brake=cmd[:, 1], steer=cmd[:, 2])
+        sim.step(self.substeps)
+        if pending.any():
+            self._reset_rows(pending)
+        raw = self._observe_raw()
+        reward, success, failure = self.task.evaluate(self._ts, raw, a)
+        failure = failure | (raw["status"] != 0) | ~(raw["R"][:, 2, 2] > FLIP_COS)
+        success = success & ~failure
+        reward = reward + self.task.success_bonus * success - self.task.failure_penalty * failure
+        reward = np.nan_to_num(reward, nan=-self.task.failure_penalty).astype(np.float64)
+        terminated = success | failure
+        self._elapsed += 1
+        truncated = ~terminated & (self._elapsed >= self.max_episode_steps)
+        if pending.any():
+            self.task.begin(self._ts, pending, raw)
+            self._elapsed[pending] = 0
+            reward[pending] = 0.0
+            terminated[pending] = False
+            truncated[pending] = False
+            success[pending] = False
+            failure[pending] = False
+        infos = {"success": success, "_success": np.ones(B, dtype=bool),
+                 "failure": failure, "_failure": np.ones(B, dtype=bool)}
+        done = terminated | truncated
+        obs = self._obs(raw)
+        if mode == AutoresetMode.NEXT_STEP:
+            self._autoreset = done
+        elif mode == AutoresetMode.SAME_STEP and done.any():
+            final = np.full(B, None, dtype=object)
+            for j in np.flatnonzero(done):
+                final[j] = obs[j].copy()
+            infos["final_obs"], infos["_final_obs"] = final, done.copy()
+            infos["final_info"] = {"success": success.copy(), "_success": done.copy(),
+                                   "failure": failure.copy(), "_failure": done.copy()}
+            infos["_final_info"] = done.copy()
+            self._reset_rows(done)
+            raw = self._observe_raw()
+            self.task.begin(self._ts, done, raw)
+            obs = self._obs(raw)
+        elif mode == AutoresetMode.DISABLED:
+            self._done |= done
+        self._raw = raw
+        return obs, reward, terminated, truncated, infos
+
+    def render(self):
+        """An (H, W, 3) uint8 top-down image of the batch (``render_mode="rgb_array"``):
+        the ground of vehicle 0 shaded by height, the first ``render_vehicles`` vehicles
+        (body, wheels: dark in contact, light in the air) and their targets. None when
+        ``render_mode`` is None."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
+            return None
+        if self._raw is None:
+            raise gym.error.ResetNeeded("call reset() before render()")
+        if self._renderer is None:
+            from .render import TopDownRenderer
+            self._renderer = TopDownRenderer(self.render_size)
+        return self._renderer.render(self)
+
+    def close_extras(self, **kwargs):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # ------------------------------------------------------------------ extras
+    @property
+    def episode_steps(self) -> np.ndarray:
+        """(B,) control steps of each vehicle's current episode."""
+        return self._elapsed.copy()
+
+    def task_state(self) -> dict:
+        """Copies of the task's per-vehicle values (targets, goals) and each episode's
+        start (x, y, yaw in degrees)."""
+        return {**{k: v.copy() for k, v in self._ts.items() if k != "prev"},
+                **{f"start_{k}": v.copy() for k, v in self._episode.items()}}
+
+    def ground_params(self) -> dict:
+        """The ground parameters of each vehicle's current episode, (B,) per key."""
+        gp = self.sim.batch.ground_params
+        return {k: gp[:, i].copy() for i, k in enumerate(self.ground_keys)}
+
+    def __repr__(self) -> str:
+        return f"VehicleVectorEnv({self.task.name}, num_envs={self.num_envs})"
