@@ -159,7 +159,7 @@ def resolve_values(scene: Scene, n: int, per_vehicle: dict | None) -> dict:
         else:
             shape = _per_vehicle_shape(spec)
         if key in per_vehicle:
-            arr = np.asarray(per_vehicle.pop(key), dtype=float)
+            arr = np.array(per_vehicle.pop(key), dtype=float)        # a copy: never the caller's
             if spec.kind == "torque" and arr.ndim == 1:
                 arr = np.repeat(arr[:, None], 4, axis=1)
             if arr.shape != (n,) + shape:

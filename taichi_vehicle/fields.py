@@ -30,6 +30,53 @@ def _put_all(fields: ti.template(), offsets: ti.template(), L: ti.template(), fl
                 f[I][j] = ti.cast(flat[offsets[k] + lin * L + j], f.dtype)
 
 
+@ti.kernel
+def _get_all(fields: ti.template(), offsets: ti.template(), L: ti.template(), flat: ti.types.ndarray()):
+    """flat[offsets[k] + (linear index of I) * L + l] = fields[k][I][l] for every field."""
+    for k in ti.static(range(len(fields))):
+        f = ti.static(fields[k])
+        for I in ti.grouped(f):
+            lin = 0
+            for d in ti.static(range(len(f.shape))):
+                lin = lin * f.shape[d] + I[d]
+            for j in ti.static(range(L)):
+                flat[offsets[k] + lin * L + j] = ti.cast(f[I][j], ti.f64)
+
+
+@ti.func
+def _put_row(f: ti.template(), pk, e, lane, L: ti.template(), value):
+    """f[pk, (e as an index of f's trailing shape)][lane] = value."""
+    trail = ti.static(f.shape[1:])
+    if ti.static(len(trail) == 0):
+        for j in ti.static(range(L)):
+            if j == lane:
+                f[pk][j] = ti.cast(value, f.dtype)
+    elif ti.static(len(trail) == 1):
+        for j in ti.static(range(L)):
+            if j == lane:
+                f[pk, e][j] = ti.cast(value, f.dtype)
+    elif ti.static(len(trail) == 2):
+        for j in ti.static(range(L)):
+            if j == lane:
+                f[pk, e // trail[1], e % trail[1]][j] = ti.cast(value, f.dtype)
+    else:
+        for j in ti.static(range(L)):
+            if j == lane:
+                f[pk, e // (trail[1] * trail[2]), (e // trail[2]) % trail[1], e % trail[2]][j] = ti.cast(value, f.dtype)
+
+
+@ti.kernel
+def _put_rows(fields: ti.template(), offsets: ti.template(), sizes: ti.template(), L: ti.template(),
+              rows: ti.types.ndarray(), flat: ti.types.ndarray()):
+    """Vehicle rows[i] of every field k <- flat[offsets[k] + i * sizes[k] + e], e over the
+    field's trailing entries (row-major)."""
+    for k in ti.static(range(len(fields))):
+        f = ti.static(fields[k])
+        for i, e in ti.ndrange(rows.shape[0], sizes[k]):
+            b = rows[i]
+            _put_row(f, b // L, e, b % L, L, flat[offsets[k] + i * sizes[k] + e])
+
+
 @ti.data_oriented
 class Lanes:
     """Packing of B vehicles into ``n_packs`` packs of L lanes."""
@@ -70,6 +117,40 @@ class Lanes:
             offsets.append(off)
             off += packed.size
         _put_all(tuple(fields), tuple(offsets), self.L, np.concatenate(chunks))
+
+    def put_rows(self, pairs, rows) -> None:
+        """Set only the vehicles ``rows`` (n,) of several fields, in one launch: each pair is
+        ``(field, values)`` with values of shape ``(n, *trail)`` (or broadcastable)."""
+        rows = np.ascontiguousarray(rows, dtype=np.int32)
+        if rows.size == 0:
+            return
+        fields, chunks, offsets, sizes, off = [], [], [], [], 0
+        for f, arr in pairs:
+            size = int(np.prod(f.trail)) if f.trail else 1
+            a = np.broadcast_to(np.asarray(arr, dtype=np.float64), (rows.size, *f.trail)).reshape(rows.size, size)
+            fields.append(f)
+            chunks.append(a.ravel())
+            offsets.append(off)
+            sizes.append(size)
+            off += a.size
+        _put_rows(tuple(fields), tuple(offsets), tuple(sizes), self.L, rows, np.concatenate(chunks))
+
+    def get_many(self, fields) -> list:
+        """:meth:`get` of several fields in one launch (values as float64; exact for the i32
+        and float fields)."""
+        offsets, shapes, off = [], [], 0
+        for f in fields:
+            shape = (self.n_packs, *f.trail, self.L)
+            offsets.append(off)
+            shapes.append(shape)
+            off += int(np.prod(shape))
+        flat = np.empty(off, dtype=np.float64)
+        _get_all(tuple(fields), tuple(offsets), self.L, flat)
+        out = []
+        for f, o, shape in zip(fields, offsets, shapes):
+            a = self.unpack(flat[o:o + int(np.prod(shape))].reshape(shape))
+            out.append(a.astype(_NP[f.dtype]) if f.dtype in _NP else a)
+        return out
 
     def get(self, f, lead: int = 0) -> np.ndarray:
         """Values of lane field f as ``(*lead_dims, n_vehicles, *trail)``; ``lead`` counts the
@@ -138,7 +219,15 @@ class Model:
 
     def load(self, b: Batch) -> None:
         """Copy a :class:`Batch`'s parameters into the fields."""
-        self.lanes.put_many([
+        self.lanes.put_many(self.pairs(b))
+
+    def load_rows(self, b: Batch, rows) -> None:
+        """Copy the parameters of a batch of ``len(rows)`` vehicles into vehicles ``rows``."""
+        self.lanes.put_rows(self.pairs(b), rows)
+
+    def pairs(self, b: Batch) -> list:
+        """(field, values) of every parameter field for a :class:`Batch`."""
+        return [
             (self.rim_offset, b.rim_offset),
             (self.rim_mass, b.rim_mass),
             (self.axle_offset, b.axle_offset),
@@ -150,7 +239,7 @@ class Model:
             (self.ground_params, b.ground_params),
             (self.kingpin, b.kingpin),
             *[(getattr(self, k), getattr(b, k)) for k in self.ROLES],
-            *[(getattr(self, k), getattr(b, k)) for k in self.SCALARS]])
+            *[(getattr(self, k), getattr(b, k)) for k in self.SCALARS]]
 
     def set(self, name: str, values) -> None:
         """Set one per-vehicle parameter, e.g. ``set("ground_friction", mu)``, from B values
@@ -197,9 +286,17 @@ class State:
 
     def load(self, b: Batch) -> None:
         """Set the state to a :class:`Batch`'s initial state."""
+        self.lanes.put_many(self.initial_pairs(b))
+
+    def load_rows(self, b: Batch, rows) -> None:
+        """Set vehicles ``rows`` to the initial state of a batch of ``len(rows)`` vehicles."""
+        self.lanes.put_rows(self.initial_pairs(b), rows)
+
+    def initial_pairs(self, b: Batch) -> list:
+        """(field, values) of the initial state of a :class:`Batch`."""
         B = b.n_vehicles
         inv_I = np.linalg.inv(b.group_inertia)
-        self.lanes.put_many([
+        return [
             (self.x, b.x),
             (self.v, b.v),
             (self.L, b.L),
@@ -209,15 +306,14 @@ class State:
             (self.diverged_step, -1),
             (self.max_penetration, 0.0),
             (self.wheel_normal_force, 0.0),
-            (self.steer_angle, 0.0)])
+            (self.steer_angle, 0.0)]
 
     def to_numpy(self) -> dict:
         """Group state as NumPy arrays, batch axis first."""
-        g = self.lanes.get
-        out = {k: g(getattr(self, k)) for k in ("x", "v", "L", "omega", "status", "diverged_step",
-                                                "max_penetration", "wheel_normal_force",
-                                                "steer_angle")}
-        out["R"] = g(self.R).reshape(-1, 5, 3, 3)
+        names = ("x", "v", "L", "omega", "status", "diverged_step", "max_penetration",
+                 "wheel_normal_force", "steer_angle", "R")
+        out = dict(zip(names, self.lanes.get_many([getattr(self, k) for k in names])))
+        out["R"] = out["R"].reshape(-1, 5, 3, 3)
         return out
 
     def points(self) -> np.ndarray:

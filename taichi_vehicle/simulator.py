@@ -78,7 +78,7 @@ class Simulator(StepKernel):
         B = int(n_vehicles if n_vehicles is not None else scene["run.vehicles"])
         check_batch_memory(B, scene["vehicle.rim_points"], f"{scene.source}: ")
         self.batch: Batch = build_batch(scene, n_vehicles, per_vehicle)
-        self._per_vehicle = dict(per_vehicle or {})
+        self._per_vehicle = {k: np.array(v, dtype=float) for k, v in (per_vehicle or {}).items()}
         self.n_vehicles = self.batch.n_vehicles
         self.n_rim = self.batch.n_rim
         self.fast = fp == ti.f32       # polynomial sin/cos (~1e-7) in float32 runs
@@ -255,7 +255,7 @@ class Simulator(StepKernel):
             raise SceneError(f"reload: control schedules of {batch.schedule_t.shape[2]} knots, "
                              f"this simulator was compiled for {self.control.n_knots}")
         self.scene, self.batch = scene, batch
-        self._per_vehicle = dict(per_vehicle or {})
+        self._per_vehicle = {k: np.array(v, dtype=float) for k, v in (per_vehicle or {}).items()}
         self.model.load(self.batch)
         self.control.load(self.batch)
         self.dt = float(scene["run.dt"])
@@ -270,43 +270,47 @@ class Simulator(StepKernel):
     def reset_vehicles(self, mask, per_vehicle: dict | None = None) -> None:
         """Put the vehicles where ``mask`` (B,) is true back to their initial state, the
         others untouched (the same compiled kernel, no recompilation). ``per_vehicle``
-        (keys as for the constructor, arrays of B values) gives those vehicles new values
-        first, e.g. a new start or new ground parameters; the rows of other vehicles are
-        ignored. The clock (``step_count``, which control schedules follow) goes on."""
+        (keys as for the constructor, arrays of B rows, or of as many rows as ``mask`` has
+        true values) gives those vehicles new values first, e.g. a new start or new ground
+        parameters. Only those vehicles are rebuilt and written (one launch each for their
+        parameters and their state). The clock (``step_count``, which control schedules
+        follow) goes on."""
         mask = np.asarray(mask, dtype=bool)
-        if mask.shape != (self.n_vehicles,):
-            raise ValueError(f"reset_vehicles: mask of shape {mask.shape}, expected ({self.n_vehicles},)")
-        if per_vehicle:
-            merged = dict(self._per_vehicle)
-            for k, v in per_vehicle.items():
-                old = merged.get(k)
-                if old is None:
-                    old = self.batch.values[k]
-                    old = old["value"] if isinstance(old, dict) else old
-                new = np.array(old, dtype=float, copy=True)
-                given = np.asarray(v, dtype=float)
-                if given.shape[:1] != (self.n_vehicles,):
-                    raise ValueError(f"reset_vehicles: per-vehicle {k} must have {self.n_vehicles} rows")
-                new[mask] = given[mask]
-                merged[k] = new
-            self.batch = build_batch(self.scene, self.n_vehicles, merged)
-            self._per_vehicle = merged
-            self.model.load(self.batch)
-        if not mask.any():
+        B = self.n_vehicles
+        if mask.shape != (B,):
+            raise ValueError(f"reset_vehicles: mask of shape {mask.shape}, expected ({B},)")
+        rows = np.flatnonzero(mask)
+        if rows.size == 0 and not per_vehicle:
             return
-        now = self.state.to_numpy()
+        for k, v in (per_vehicle or {}).items():
+            given = np.asarray(v, dtype=float)
+            if given.shape[:1] not in ((B,), (rows.size,)):
+                raise ValueError(f"reset_vehicles: per-vehicle {k} must have {B} or {rows.size} rows, "
+                                 f"got shape {given.shape}")
+            if k not in self._per_vehicle:
+                old = self.batch.values[k]
+                self._per_vehicle[k] = np.array(old["value"] if isinstance(old, dict) else old, dtype=float)
+            self._per_vehicle[k][rows] = given[rows] if given.shape[0] == B else given
+        if rows.size == 0:
+            return
+        sub = build_batch(self.scene, rows.size, {k: v[rows] for k, v in self._per_vehicle.items()})
+        self._set_batch_rows(sub, rows)
+        if per_vehicle:
+            self.model.load_rows(sub, rows)
+        self.state.load_rows(sub, rows)
+
+    def _set_batch_rows(self, sub: Batch, rows: np.ndarray) -> None:
+        """Copy a batch of ``len(rows)`` vehicles into rows ``rows`` of this one's arrays."""
         b = self.batch
-        init = {"x": b.x, "v": b.v, "L": b.L, "R": b.R.reshape(-1, 5, 9),
-                "omega": np.einsum("bgij,bgjk,bglk,bgl->bgi", b.R, np.linalg.inv(b.group_inertia), b.R, b.L),
-                "status": 0, "diverged_step": -1, "max_penetration": 0.0,
-                "wheel_normal_force": 0.0, "steer_angle": 0.0}
-        pairs = []
-        for k, v0 in init.items():
-            cur = now[k].reshape(-1, 5, 9) if k == "R" else now[k]
-            cur = np.array(cur, dtype=np.float64, copy=True)
-            cur[mask] = np.broadcast_to(v0, cur.shape)[mask]
-            pairs.append((getattr(self.state, k), cur))
-        self.state.lanes.put_many(pairs)
+        for name, arr in vars(sub).items():
+            full = getattr(b, name)
+            if isinstance(arr, np.ndarray) and isinstance(full, np.ndarray) and full.shape[:1] == (self.n_vehicles,):
+                full[rows] = arr
+        for key, v in sub.values.items():
+            if isinstance(v, dict):
+                b.values[key]["value"][rows] = v["value"]
+            else:
+                b.values[key][rows] = v
 
     def observe(self) -> dict:
         """Observations of every vehicle now: see :func:`taichi_vehicle.observe.observe`."""

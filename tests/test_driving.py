@@ -172,3 +172,24 @@ def test_reset_vehicles_resets_only_those(f64):
     now = sim.body_state()["x"]
     assert np.array_equal(now[1], x0[1]) and np.array_equal(now[[0, 2]], moved[[0, 2]])
     assert sim.batch.ground_params[:, 0].tolist() == [0.5, 0.2, 0.5]
+
+
+def test_a_reset_vehicle_is_the_same_vehicle_run_alone(f64):
+    sc = scene("cosine_wave", run__duration=0.1)
+    A = np.array([0.5, 0.5, 0.5])
+    sim = tv.Simulator(sc, n_vehicles=3, per_vehicle={"ground.params.A": A})
+    sim.step(1500)
+    before = sim.body_state()
+    sim.reset_vehicles(np.array([False, True, False]), per_vehicle={"ground.params.A": np.array([0.3])})
+    assert A.tolist() == [0.5, 0.5, 0.5]                          # the caller's array untouched
+    sim.step(800)
+    alone = tv.Simulator(sc, n_vehicles=1, per_vehicle={"ground.params.A": np.array([0.3])})
+    alone.step(800)
+    got, want = sim.body_state(), alone.body_state()
+    for k in ("x", "v", "L", "R", "omega"):
+        assert np.array_equal(got[k][1], want[k][0]), k
+    other = tv.Simulator(sc, n_vehicles=3, per_vehicle={"ground.params.A": A})
+    other.step(1500)
+    other.step(800)                                 # (each launch ends re-orthonormalising)
+    assert np.array_equal(got["x"][[0, 2]], other.body_state()["x"][[0, 2]])
+    assert not np.array_equal(before["x"][1], got["x"][1])

@@ -151,7 +151,6 @@ class VehicleVectorEnv(VectorEnv):
         self.sim.compile()
         from .heights import HeightSampler
         self._heights = HeightSampler(self.scene, self.fp)
-        self._reader = self._fast_reader()
 
         # -- per-vehicle bookkeeping -------------------------------------------------------
         self._rngs: list[np.random.Generator] | None = None
@@ -171,25 +170,8 @@ class VehicleVectorEnv(VectorEnv):
     def _value_names(self):
         return tuple(self.task.values)
 
-    def _fast_reader(self):
-        """A :class:`~.fastobs.StateReader` if its observation equals ``Simulator.observe``'s
-        exactly here, else None (then ``Simulator.observe`` is used)."""
-        from . import fastobs
-
-        try:
-            reader = fastobs.StateReader(self.sim)
-            return reader if fastobs.matches(self.sim, reader) else None
-        except Exception:            # noqa: BLE001 - any change of the simulator's internals
-            return None
-
     def _sim_observe(self) -> dict:
-        if self._reader is not None:
-            from . import fastobs
-            try:
-                return fastobs.observe(self.sim, self._reader)
-            except Exception:        # noqa: BLE001
-                self._reader = None
-        return self.sim.observe()
+        return self.sim.observe()        # the state in one launch (State.to_numpy)
 
     def _observe_raw(self) -> dict:
         """The simulator's observation dict plus ``heights`` (B, n) of the grid."""
