@@ -77,8 +77,6 @@ def ground_heights(sim, xy_offsets, position=None, R=None, iterations: int = 8) 
     """(B, n) ground height h at the points ``position + Rz(heading) [dx, dy]`` for the n
     offsets ``xy_offsets`` (n, 2) in metres (x forward, y left of each vehicle's heading);
     NaN where Newton's method on H(x, y, z) = 0 along z does not converge."""
-    from .placement import ground_numpy
-
     if position is None or R is None:
         obs = observe(sim)
         position, R = obs["position"], obs["R"]
@@ -87,12 +85,21 @@ def ground_heights(sim, xy_offsets, position=None, R=None, iterations: int = 8) 
     c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
     X = position[:, None, 0] + c * off[None, :, 0] - s * off[None, :, 1]
     Y = position[:, None, 1] + s * off[None, :, 0] + c * off[None, :, 1]
-    f = ground_numpy(sim.scene.ground_expr)
-    p = sim.batch.ground_params[:, None, :]
-    Z = np.broadcast_to(position[:, None, 2], X.shape).copy()
+    return heights_at(sim.scene.ground_expr, X, Y, np.broadcast_to(position[:, None, 2], X.shape),
+                      sim.batch.ground_params[:, None, :], iterations)
+
+
+def heights_at(expr, X, Y, Z0, params, iterations: int = 8) -> np.ndarray:
+    """Heights h(X, Y) of the ground H(x, y, h) = 0 of expression ``expr`` with parameters
+    ``params`` (broadcast against X, with the parameters last), by Newton's method along z
+    from Z0 on the exact gradient; NaN where it does not converge."""
+    from .placement import ground_numpy
+
+    f = ground_numpy(expr)
+    Z = np.array(np.broadcast_to(Z0, np.shape(X)), dtype=float)
     with np.errstate(all="ignore"):
         for _ in range(iterations):
-            H, _gx, _gy, Hz = f(X, Y, Z, p)
+            H, _gx, _gy, Hz = f(X, Y, Z, params)
             Z = Z - np.where(Hz != 0.0, H / Hz, np.nan)
-        H = f(X, Y, Z, p)[0]
+        H = f(X, Y, Z, params)[0]
     return np.where(np.abs(H) < 1e-6 * (1.0 + np.abs(Z)), Z, np.nan)

@@ -41,18 +41,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def machine() -> dict:
+    from taichi_vehicle.runtime import cpu_model
+
     info = {"cpu_model": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version()}
     try:
         info["load_average_at_start"] = [round(v, 2) for v in os.getloadavg()]

@@ -13,17 +13,8 @@ COLORS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e3
 def ground_height_grid(scene, params, X, Y, iterations: int = 8):
     """Heights h(X, Y) of the ground H(x, y, h) = 0 with parameters ``params`` (P,), by
     Newton along z (NaN where it fails)."""
-    from taichi_vehicle.placement import ground_numpy
-
-    f = ground_numpy(scene.ground_expr)
-    Z = np.zeros_like(X)
-    p = np.asarray(params, dtype=float)[None, None, :]
-    with np.errstate(all="ignore"):
-        for _ in range(iterations):
-            H, _gx, _gy, Hz = f(X, Y, Z, p)
-            Z = Z - np.where(Hz != 0.0, H / Hz, np.nan)
-        H = f(X, Y, Z, p)[0]
-    return np.where(np.abs(H) < 1e-6 * (1.0 + np.abs(Z)), Z, np.nan)
+    from taichi_vehicle.observe import heights_at
+    return heights_at(scene.ground_expr, X, Y, 0.0, np.asarray(params, dtype=float)[None, None, :], iterations)
 
 
 class TopDownRenderer:
