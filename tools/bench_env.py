@@ -100,6 +100,7 @@ def bench_env_raw(task: str, B: int, rounds: int, block_steps: int, fp: int | No
     # what one autoreset of 1 % of the batch costs (reset_vehicles with new starts)
     mask = np.zeros(B, dtype=bool)
     mask[:: max(1, B // max(1, B // 100))] = True
+    env._reset_rows(mask)                      # the first call compiles the row-copy kernels
     t = time.perf_counter()
     env._reset_rows(mask)
     reset_s = time.perf_counter() - t
