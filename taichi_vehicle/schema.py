@@ -50,6 +50,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "frame_interval": Key("float", 0.02, **POS, doc="seconds between recorded frames"),
         "vehicles": Key("int", 1, lo=1, hi=10_000_000, doc="vehicles in the batch"),
         "precision": Key("str", "f64", choices=("f32", "f64")),
+        "integrator": Key("str", "semi_implicit_euler", choices=("semi_implicit_euler", "implicit_spokes"),
+                          doc="semi_implicit_euler: the paper's; implicit_spokes: the same with the "
+                              "spoke dashpots between each wheel and the body implicit for the wheel "
+                              "(stable at larger run.dt on damped scenes)"),
         "max_speed": Key("float", 1000.0, **POS, per_vehicle=True,
                          doc="a vehicle faster than this (m/s), or non-finite, is marked diverged"),
         "max_penetration": Key("float", 0.05, **POS,

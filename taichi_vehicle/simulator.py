@@ -82,6 +82,7 @@ class Simulator(StepKernel):
         self.n_vehicles = self.batch.n_vehicles
         self.n_rim = self.batch.n_rim
         self.fast = fp == ti.f32       # polynomial sin/cos (~1e-7) in float32 runs
+        self.integrator = scene["run.integrator"]   # compile-time choice (ti.static)
         self.lanes = Lanes(self.n_vehicles, lanes or default_lanes(self.n_vehicles, fp))
         # at least 16 blocks of 512 loop iterations (see _advance)
         self._spread = int(min(512, max(1, -(-16 * 512 // self.lanes.n_packs))))
@@ -248,8 +249,10 @@ class Simulator(StepKernel):
         chunk after chunk without recompiling."""
         scene = scene or self.scene
         if (scene["ground.H"] != self.scene["ground.H"] or scene["vehicle.rim_points"] != self.n_rim
-                or scene["run.precision"] != self.scene["run.precision"]):
-            raise SceneError("reload: ground.H, vehicle.rim_points and run.precision cannot change")
+                or scene["run.precision"] != self.scene["run.precision"]
+                or scene["run.integrator"] != self.integrator):
+            raise SceneError("reload: ground.H, vehicle.rim_points, run.precision and run.integrator "
+                             "cannot change")
         batch = build_batch(scene, self.n_vehicles, per_vehicle)
         if batch.schedule_t.shape[2] != self.control.n_knots:
             raise SceneError(f"reload: control schedules of {batch.schedule_t.shape[2]} knots, "

@@ -24,6 +24,7 @@ from .passes.apply_steering import turn_about_z, update_steer_angle, wheel_angle
 from .passes.eval_controls import schedule_value
 from .passes.eval_ground_contacts import contact_force
 from .passes.eval_springs import spring_force
+from .passes.implicit_spokes import body_reaction, implicit_spoke_correction, outer_packed, spoke_row
 from .passes.integrate import angular_velocity, integrate_group
 from .passes.rotate_rigid_groups import orthonormalize, rotate_group
 
@@ -122,6 +123,8 @@ class StepKernel:
         Fa1 = zero3(zero)
         fn_sum = zero
         deepest = zero
+        implicit = ti.static(self.integrator == "implicit_spokes")
+        Cj = ti.Matrix.rows([zero] * ti.static(21 if implicit else 1))   # sum of j j^T (5a)
         # 2.+3. spokes and ground on every rim point; the point's state is a temporary
         for r in range(self.n_rim):
             rr = matvec(Rw, load_rows(m.rim_offset, (pk, w, r), 3))
@@ -137,6 +140,8 @@ class StepKernel:
             Tw += cross(rr, fp)
             Fa0 -= f0
             Fa1 -= f1
+            if ti.static(implicit):
+                Cj += outer_packed(spoke_row(pa0, p, rr)) + outer_packed(spoke_row(pa1, p, rr))
         # 4. motor and brake torque about the axle, the reaction on the body; extra torque
         axis = matvec(Rb, axb)
         inv_Iw = load_rows(m.inv_inertia, I, 9)
@@ -152,6 +157,18 @@ class StepKernel:
         tw, tb = drive_torque(c.wheel_torque[pk, w], c.drive_mode[pk], axis)
         Tw += tw + axis * bc(tau)
         tb -= axis * bc(tau)
+        Fs, Ts = Fa0 + Fa1, cross(a0, Fa0) + cross(a1, Fa1) + tb
+        if ti.static(implicit):
+            # 5a. the spoke dashpots implicit for the wheel; the body gets the opposite
+            # (in the freely falling frame: gravity accelerates wheel and body alike, so it is
+            # left out of the right-hand side and a free fall stays exact)
+            Fg = vec3(zero, zero, -m.gravity[pk] / m.inv_mass[pk, w])
+            Fc, Tc = implicit_spoke_correction(Cj, D, 1.0 / m.inv_mass[pk, w], Rw, inv_Iw, Fw - Fg, Tw, dt)
+            Fw += Fc
+            Tw += Tc
+            Fr, Tr = body_reaction(Fc, Tc, xw, xb)
+            Fs += Fr
+            Ts += Tr
         # 5. integrate the wheel (lanes of frozen vehicles keep their state)
         xn, vn, ln = integrate_group(xw, vw, load_rows(s.L, I, 3), Fw, Tw, m.inv_mass[pk, w], dt)
         store_rows(s.x, I, select_rows(alive, xn, xw))
@@ -160,7 +177,7 @@ class StepKernel:
         store_rows(s.R, I, select_rows(alive, Rw, R0))
         store_rows(s.omega, I, select_rows(alive, angular_velocity(Rw, inv_Iw, ln), ww))
         s.wheel_normal_force[I] = ti.select(alive, fn_sum, s.wheel_normal_force[I])
-        return Fa0 + Fa1, cross(a0, Fa0) + cross(a1, Fa1) + tb, dot(vn, vn), deepest
+        return Fs, Ts, dot(vn, vn), deepest
 
     @ti.kernel
     def _advance(self, n_frames: ti.i32, substeps: ti.i32, dt: float, step0: ti.i32, close_last: ti.i32):
