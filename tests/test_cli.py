@@ -58,7 +58,9 @@ def test_ctrl_c_writes_what_was_computed(tmp_path, monkeypatch):
     assert rc == 130
     d = np.load(tmp_path / "trajectory.npz")
     assert d["t"].shape == (3,)                        # initial frame + the 2 finished ones
-    assert json.loads((tmp_path / "summary.json").read_text())["frames"] == 3
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["frames"] == 3
+    assert s["interrupted"] is True and s["frames_done"] == 2 and s["frames_planned"] == 250
     assert not list(tmp_path.glob(".tv-tmp*"))         # no temporary files left behind
 
 

@@ -95,22 +95,6 @@ def test_threads_option_reaches_taichi(tmp_path):
     assert json.loads((tmp_path / "summary.json").read_text())["runtime"]["threads"] == 1
 
 
-def test_interrupted_run_says_so_and_how_far_it_got(tmp_path, monkeypatch):
-    from taichi_vehicle.simulator import Simulator
-    real, calls = Simulator.advance, {"n": 0}
-
-    def flaky(self, *a, **k):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt
-        return real(self, *a, **k)
-
-    monkeypatch.setattr(Simulator, "advance", flaky)
-    assert cli.main(["run", "plain_ground", "--out", str(tmp_path), "--quiet", "--points"]) == 130
-    s = json.loads((tmp_path / "summary.json").read_text())
-    assert s["interrupted"] is True and s["frames_done"] == 2 and s["frames_planned"] == 250
-
-
 def test_launches_are_short_enough_for_ctrl_c_and_splitting_keeps_the_bits(f64):
     from conftest import scene
 

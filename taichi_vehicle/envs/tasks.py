@@ -74,6 +74,12 @@ def yaw_of(R):
     return np.arctan2(R[:, 1, 0], R[:, 0, 0])
 
 
+def target_distance(ts: dict, raw: dict) -> np.ndarray:
+    """(B,) horizontal distance of each body's centre of mass to its task's target."""
+    p = raw["position"]
+    return np.hypot(ts["target_x"] - p[:, 0], ts["target_y"] - p[:, 1])
+
+
 @dataclass(frozen=True)
 class Task:
     """One task; subclasses define :meth:`sample`, :meth:`features` and :meth:`evaluate`.
@@ -159,8 +165,7 @@ class CrossCrest(Task):
         return {**ep, "x": math.pi / k + ep["dx"], "target_x": 3.0 * math.pi / k + ep["tdx"]}
 
     def _progress_metric(self, ts, raw):
-        p = raw["position"]
-        return np.hypot(ts["target_x"] - p[:, 0], ts["target_y"] - p[:, 1])
+        return target_distance(ts, raw)
 
     def features(self, ts, raw):
         p = raw["position"]
@@ -251,8 +256,7 @@ class Park(Task):
                 "target_x": x + dist * math.cos(bearing), "target_y": y + dist * math.sin(bearing)}
 
     def _progress_metric(self, ts, raw):
-        p = raw["position"]
-        return np.hypot(ts["target_x"] - p[:, 0], ts["target_y"] - p[:, 1])
+        return target_distance(ts, raw)
 
     def features(self, ts, raw):
         p = raw["position"]
