@@ -75,6 +75,8 @@ class Batch:
     wheel_steered: np.ndarray | None = None   # (B, 4) 1 where the wheel steers
     wheel_braked: np.ndarray | None = None    # (B, 4) 1 where the wheel brakes
     kingpin: np.ndarray | None = None         # (B, 4, 3) body-frame wheel centre (steering axis)
+    terrain: object = None                    # TerrainSet of a heightmap ground, else None
+    terrain_index: np.ndarray | None = None   # (B,) each vehicle's terrain in it
     wheelbase: np.ndarray | None = None       # (B,) front to rear axle, for Ackermann
     max_drive_torque: np.ndarray | None = None  # (B,) N m per driven wheel at throttle 1
     max_wheel_speed: np.ndarray | None = None   # (B,) rad/s, 0: no motor limit
@@ -149,7 +151,7 @@ def resolve_values(scene: Scene, n: int, per_vehicle: dict | None) -> dict:
     out = {}
     for key in allowed:
         sec, _, name = key.partition(".")
-        spec = Key("float", 0.0) if name.startswith("params.") else SCHEMA[sec][name]
+        spec = Key("float", 0.0) if name.startswith(("params.", "terrain_params.")) else SCHEMA[sec][name]
         default = scene[key]
         if spec.kind == "schedule":
             out[key] = _schedule_values(key, default, per_vehicle.pop(key, None), n, spec)
@@ -288,6 +290,11 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
     expr = scene.ground_expr
     P = len(expr.param_names)
     gp = np.stack([V(f"ground.params.{p}") for p in expr.param_names], axis=1) if P else np.zeros((B, 1))
+    terrain, terrain_index = None, np.zeros(B, dtype=np.int64)
+    if expr.uses_heightmap:         # the terrain index rides in the parameters' last column
+        from .terrain import terrain_for_batch
+        terrain, terrain_index = terrain_for_batch(scene, val, B)
+        gp = np.concatenate([gp[:, :P], terrain_index[:, None].astype(float)], axis=1)
     drive = {"axle": 0, "external_world_y": 1}[scene["control.drive"]]
     roles = np.zeros((3, B, 4))
     roles[0][:, list(DRIVEN[scene["vehicle.driven"]])] = 1.0
@@ -311,7 +318,7 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
         max_steer_angle=np.radians(V("vehicle.max_steer_angle")),
         steer_rate=np.radians(V("vehicle.steer_rate")),
         ackermann=np.full(B, float(scene["vehicle.ackermann"])),
-        schedule_t=sched_t, schedule_v=sched_v,
+        schedule_t=sched_t, schedule_v=sched_v, terrain=terrain, terrain_index=terrain_index,
     )
     if scene["initial.place_on_ground"]:
         from .placement import ground_contact_shift

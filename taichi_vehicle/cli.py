@@ -50,6 +50,10 @@ def add_common(p: argparse.ArgumentParser) -> None:
                    help="CPU threads Taichi may use (default: one per core)")
     p.add_argument("--fp", choices=("32", "64"), default=None,
                    help="float precision (default: the scene's run.precision)")
+    p.add_argument("--fast", action="store_true",
+                   help="use the recommended integration scheme and time step for the scene "
+                        "(run.integrator, run.dt; docs/ACCURACY.md) instead of the scene's; "
+                        "--set still wins")
     p.add_argument("--fast-math", action="store_true",
                    help="let LLVM reorder floating-point arithmetic: ~30%% faster for one vehicle, "
                         "slower for batches, and results then differ in round-off between batch "
@@ -93,6 +97,13 @@ def prepare(args, extra_overrides=None):
         overrides.append(f'run.precision="f{args.fp}"')
     overrides += extra_overrides or []
     scene = load_scene(args.scene, overrides)
+    if getattr(args, "fast", False):
+        from .integrators import recommended
+        rec = recommended(scene)
+        fast = [f'run.integrator="{rec["integrator"]}"', f"run.dt={rec['dt']!r}"]
+        scene = load_scene(args.scene, fast + overrides)        # the user's --set wins
+        print(f"--fast: run.integrator = {scene['run.integrator']}, run.dt = {scene['run.dt']:g} "
+              f"({rec['class']} spokes; docs/ACCURACY.md)", file=sys.stderr)
     for w in scene.warnings:
         print(f"warning: {w}", file=sys.stderr)
     init(arch=args.arch, fp=scene["run.precision"][1:], threads=getattr(args, "threads", None),
@@ -155,6 +166,10 @@ def write_outputs(out: Path, scene, sim, rec, timings: dict, plot_vehicles=None,
     save_npz(out / "trajectory.npz", status=st["status"], ground_params=sim.batch.ground_params,
              max_penetration_rel=pen, wheel_contact=arrays["wheel_normal_force"] > 0,
              **topo, **arrays)
+    if sim.batch.terrain is not None:     # a heightmap ground: its terrains (render reads them)
+        sim.batch.terrain.save(out / "terrain.npz")
+        extra = {**(extra or {}), "terrains": sim.batch.terrain.describe(),
+                 "terrain_index": sim.batch.terrain_index}
     info = runtime_info()
     summary = summarize(scene, arrays, st["status"], st["diverged_step"],
                         {"steps": sim.step_count, "timings_s": timings,

@@ -86,16 +86,16 @@ def ground_heights(sim, xy_offsets, position=None, R=None, iterations: int = 8) 
     X = position[:, None, 0] + c * off[None, :, 0] - s * off[None, :, 1]
     Y = position[:, None, 1] + s * off[None, :, 0] + c * off[None, :, 1]
     return heights_at(sim.scene.ground_expr, X, Y, np.broadcast_to(position[:, None, 2], X.shape),
-                      sim.batch.ground_params[:, None, :], iterations)
+                      sim.batch.ground_params[:, None, :], iterations, sim.batch.terrain)
 
 
-def heights_at(expr, X, Y, Z0, params, iterations: int = 8) -> np.ndarray:
+def heights_at(expr, X, Y, Z0, params, iterations: int = 8, terrain=None) -> np.ndarray:
     """Heights h(X, Y) of the ground H(x, y, h) = 0 of expression ``expr`` with parameters
     ``params`` (broadcast against X, with the parameters last), by Newton's method along z
     from Z0 on the exact gradient; NaN where it does not converge."""
     from .placement import ground_numpy
 
-    f = ground_numpy(expr)
+    f = ground_numpy(expr, terrain)
     Z = np.array(np.broadcast_to(Z0, np.shape(X)), dtype=float)
     with np.errstate(all="ignore"):
         for _ in range(iterations):

@@ -22,16 +22,17 @@ PENETRATION_TOLERANCE_REL = 0.01
 #: initial.place_on_ground solves for the vertical shift to this distance (metres).
 PLACEMENT_TOLERANCE = 1e-12
 
-def ground_numpy(expr):
+def ground_numpy(expr, terrain=None):
     """``f(x, y, z, p) -> (H, Hx, Hy, Hz)`` in NumPy, the gradient exact, without SymPy:
     :func:`taichi_vehicle.ground.dual_function` (forward differentiation of the parsed
-    expression, bounded recursion whatever its length)."""
-    return dual_function(expr)
+    expression, bounded recursion whatever its length). ``terrain``: the batch's
+    :class:`~taichi_vehicle.terrain.TerrainSet` where H calls ``heightmap(x, y)``."""
+    return dual_function(expr, terrain)
 
 
 def _ground_at(batch: Batch, scene: Scene, X: np.ndarray):
     """H, |grad H| and dH/dz at world points ``X`` (B, n, 3), each vehicle with its params."""
-    H, Hx, Hy, Hz = ground_numpy(scene.ground_expr)(X[..., 0], X[..., 1], X[..., 2],
+    H, Hx, Hy, Hz = ground_numpy(scene.ground_expr, batch.terrain)(X[..., 0], X[..., 1], X[..., 2],
                                                     batch.ground_params[:, None, :])
     return H, np.sqrt(Hx * Hx + Hy * Hy + Hz * Hz), Hz
 
@@ -104,7 +105,7 @@ def ground_contact_shift(batch: Batch, scene: Scene, max_iter: int = 100) -> np.
     lo, hi = np.full(B, -np.inf), np.full(B, np.inf)
     expand = scale.copy()
     done = np.zeros(B, dtype=bool)
-    f = ground_numpy(scene.ground_expr)
+    f = ground_numpy(scene.ground_expr, batch.terrain)
     for _ in range(max_iter):
         a = np.flatnonzero(~done)
         if a.size == 0:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .ground import BUNDLED, GroundExpressionError, parse_ground
-from .schema import (NONNEG, POS, SCHEMA, SECTIONS, Key, SceneError, _check_number,  # noqa: F401
+from .schema import (NONNEG, POS, SCHEMA, SECTIONS, TERRAIN_GENERATORS, Key, SceneError, _check_number,  # noqa: F401
                      _suggest, check_value)
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
@@ -37,6 +37,8 @@ class Scene:
         sec, _, key = dotted.partition(".")
         if sec == "ground" and key.startswith("params."):
             return self.values["ground"]["params"][key[7:]]
+        if sec == "ground" and key.startswith("terrain_params."):
+            return self.values["ground"]["terrain_params"][key[15:]]
         return self.values[sec][key]
 
     @property
@@ -61,6 +63,8 @@ class Scene:
     def per_vehicle_keys(self) -> list[str]:
         keys = [f"{s}.{k}" for s, sec in SCHEMA.items() for k, spec in sec.items() if spec.per_vehicle]
         keys += [f"ground.params.{p}" for p in self.values["ground"]["params"]]
+        keys += [f"ground.terrain_params.{p}" for p, v in self.values["ground"]["terrain_params"].items()
+                 if isinstance(v, (int, float)) and not isinstance(v, bool)]
         return keys
 
     def to_dict(self) -> dict:
@@ -95,12 +99,12 @@ def validate(raw: dict, source: str = "<scene>") -> Scene:
         given = raw.get(sec, {})
         if not isinstance(given, dict):
             raise SceneError(f"{source}: [{sec}] must be a table")
-        allowed = list(keys) + (["params"] if sec == "ground" else [])
+        allowed = list(keys) + (["params", "terrain_params"] if sec == "ground" else [])
         for k in given:
             if k not in allowed:
                 raise SceneError(f"{source}: unknown key {sec}.{k}{_suggest(k, allowed)}; "
                                  f"keys of [{sec}] are {', '.join(allowed)}")
-        values[sec] = {k: (None if k not in given and spec.default is None
+        values[sec] = {k: (None if given.get(k) is None and spec.default is None
                            else check_value(given.get(k, spec.default), spec, f"{source}: {sec}.{k}"))
                        for k, spec in keys.items()}
     g = values["ground"]
@@ -129,9 +133,10 @@ def validate(raw: dict, source: str = "<scene>") -> Scene:
         params[p] = check_value(v, Key("float", 0.0), f"{source}: ground.params.{p}")
     g["params"] = params
     try:
-        parse_ground(g["H"], tuple(params), where=f"{source}: ground.H")
+        expr = parse_ground(g["H"], tuple(params), where=f"{source}: ground.H")
     except GroundExpressionError as exc:
         raise SceneError(str(exc)) from None
+    _check_terrain(g, raw.get("ground", {}), expr, source)
     r = values["run"]
     if r["frame_interval"] < r["dt"]:
         raise SceneError(f"{source}: run.frame_interval = {r['frame_interval']} must be >= run.dt = {r['dt']}")
@@ -146,6 +151,37 @@ def validate(raw: dict, source: str = "<scene>") -> Scene:
         raise SceneError(f"{source}: [sweep] must be a table")
     values["sweep"] = copy.deepcopy(sweep)
     return Scene(values, source)
+
+
+def _check_terrain(g: dict, given: dict, expr, source: str) -> None:
+    """The terrain keys: ``heightmap(x, y)`` in H needs exactly one of ground.file and
+    ground.terrain, and they need it; file names are made absolute (relative to the scene
+    file); the generator's parameters are checked and completed with their defaults."""
+    from .terrain import TerrainError, validate_params
+
+    tp = given.get("terrain_params", {})
+    if not isinstance(tp, dict):
+        raise SceneError(f"{source}: ground.terrain_params must be a table")
+    if expr.uses_heightmap:
+        if (g["file"] is None) == (g["terrain"] is None):
+            raise SceneError(f"{source}: ground H = \"{g['H']}\" uses heightmap(x, y): give "
+                             f"{'either' if g['file'] is None else 'only one of'} ground.file "
+                             "(a .npy or PNG heightmap) or ground.terrain (a procedural one)")
+    else:
+        for k in ("file", "terrain"):
+            if g[k] is not None:
+                raise SceneError(f"{source}: ground.{k} is given but the ground does not use it: "
+                                 "set ground.kind = \"heightmap\" (or call heightmap(x, y) in ground.H)")
+    if tp and g["terrain"] is None:
+        raise SceneError(f"{source}: ground.terrain_params need ground.terrain (a generator: "
+                         f"{', '.join(TERRAIN_GENERATORS)})")
+    if g["file"] is not None:
+        base = Path(source).parent if Path(source).is_file() else Path.cwd()
+        g["file"] = tuple(str((base / f).resolve()) if not Path(f).is_absolute() else f for f in g["file"])
+    try:
+        g["terrain_params"] = validate_params(g["terrain"], tp) if g["terrain"] is not None else {}
+    except TerrainError as exc:
+        raise SceneError(f"{source}: ground.terrain_params: {exc}") from None
 
 
 def parse_value(text: str):

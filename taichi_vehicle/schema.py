@@ -8,6 +8,10 @@ import math
 from dataclasses import dataclass
 
 from .ground import BUNDLED
+from .integrators import INTEGRATORS
+from .terrain.procedural import GENERATORS
+
+TERRAIN_GENERATORS = tuple(GENERATORS)
 
 
 class SceneError(ValueError):
@@ -50,10 +54,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "frame_interval": Key("float", 0.02, **POS, doc="seconds between recorded frames"),
         "vehicles": Key("int", 1, lo=1, hi=10_000_000, doc="vehicles in the batch"),
         "precision": Key("str", "f64", choices=("f32", "f64")),
-        "integrator": Key("str", "semi_implicit_euler", choices=("semi_implicit_euler", "implicit_spokes"),
-                          doc="semi_implicit_euler: the paper's; implicit_spokes: the same with the "
-                              "spoke dashpots between each wheel and the body implicit for the wheel "
-                              "(stable at larger run.dt on damped scenes)"),
+        "integrator": Key("str", "semi_implicit_euler", choices=tuple(INTEGRATORS),
+                          doc="semi_implicit_euler: the paper's; split_euler: the rotation split in "
+                              "two halves around the forces (more accurate at larger run.dt, same "
+                              "cost); implicit_spokes: split_euler with the spoke dashpots implicit, "
+                              "wheels and body solved together (stable at any run.dt on damped "
+                              "scenes); see docs/ACCURACY.md"),
         "max_speed": Key("float", 1000.0, **POS, per_vehicle=True,
                          doc="a vehicle faster than this (m/s), or non-finite, is marked diverged"),
         "max_penetration": Key("float", 0.05, **POS,
@@ -70,6 +76,22 @@ SCHEMA: dict[str, dict[str, Key]] = {
                        doc="normal damping, N/(m/s); 0 = the paper's elastic contact"),
         "friction_reg": Key("float", 0.0, **NONNEG, per_vehicle=True,
                             doc="regularisation speed of friction (m/s); 0 = pure Coulomb"),
+        # terrain: what heightmap(x, y) is (kind = "heightmap", or H calling it); docs/TERRAIN.md
+        "file": Key("paths", None, doc="heightmap file (.npy array of heights, or a greyscale PNG "
+                                       "scaled by height_scale, 16-bit kept), relative to the scene "
+                                       "file; a list of files: each vehicle's is ground.terrain_index"),
+        "terrain": Key("str", None, choices=TERRAIN_GENERATORS,
+                       doc="a procedural terrain instead of a file, its parameters in "
+                           "[ground.terrain_params] (sweepable)"),
+        "size": Key("vec2", (20.0, 20.0), lo=0.0, lo_open=True,
+                    doc="[Lx, Ly]: the grid's extent, m (h[i, j] at origin + (i Lx/(nx-1), j Ly/(ny-1)))"),
+        "origin": Key("vec2", (0.0, 0.0), doc="[x0, y0]: where h[0, 0] is, m"),
+        "height_scale": Key("float", 1.0, doc="PNG: the height of full white, m; .npy: a factor"),
+        "height_offset": Key("float", 0.0, doc="added to every height, m"),
+        "resolution": Key("float", 0.1, **POS, doc="procedural terrain: grid spacing, m"),
+        "seed": Key("int", 0, lo=0, hi=2**31 - 1, per_vehicle=True, doc="procedural terrain: random seed"),
+        "terrain_index": Key("int", 0, lo=0, per_vehicle=True,
+                             doc="which of the ground.file list a vehicle drives on"),
     },
     "vehicle": {
         "rim_points": Key("int", 20, lo=3, hi=512),
@@ -183,6 +205,16 @@ def check_value(v, spec: Key, where: str):
         if spec.choices and v not in spec.choices:
             raise SceneError(f"{where} = {v!r}: must be {spec.range_text()}{_suggest(v, spec.choices)}")
         return v
+    if k == "vec2":
+        if not isinstance(v, (list, tuple)) or len(v) != 2:
+            raise SceneError(f"{where} = {v!r}: expected a list of 2 numbers")
+        return tuple(_check_number(c, Key("float", 0, lo=spec.lo, lo_open=spec.lo_open), f"{where}[{i}]")
+                     for i, c in enumerate(v))
+    if k == "paths":
+        items = [v] if isinstance(v, str) else v
+        if not isinstance(items, (list, tuple)) or not items or not all(isinstance(f, str) and f for f in items):
+            raise SceneError(f"{where} = {v!r}: expected a file name or a non-empty list of file names")
+        return tuple(items)
     if k == "vec3" or (k == "spin" and isinstance(v, (list, tuple))):
         if not isinstance(v, (list, tuple)) or len(v) != 3:
             raise SceneError(f"{where} = {v!r}: expected a list of 3 numbers")

@@ -15,10 +15,13 @@ import taichi as ti
 from .builder import Batch, build_batch
 from .fields import Control, Lanes, Model, State
 from .ground import ground_module
+from .integrators import INTEGRATORS
 from .memory import check_batch_memory
 from .record import Records
 from .scene import Scene, SceneError
 from .step_kernel import RECORD_COLUMNS, RECORDS, StepKernel
+from .spoke_fields import SpokeFields
+from .terrain_field import TerrainField
 
 _RECORD_BYTES = 64 * 2**20   # bound of the per-launch frame buffer
 # Mesa's lavapipe (software Vulkan) ends every loop of a shader invocation, silently, once
@@ -83,6 +86,9 @@ class Simulator(StepKernel):
         self.n_rim = self.batch.n_rim
         self.fast = fp == ti.f32       # polynomial sin/cos (~1e-7) in float32 runs
         self.integrator = scene["run.integrator"]   # compile-time choice (ti.static)
+        traits = INTEGRATORS[self.integrator]       # what the scheme changes (compile time)
+        self._split_rotation = traits["split_rotation"]
+        self._implicit_spokes = traits["implicit_spokes"]
         self.lanes = Lanes(self.n_vehicles, lanes or default_lanes(self.n_vehicles, fp))
         # at least 16 blocks of 512 loop iterations (see _advance)
         self._spread = int(min(512, max(1, -(-16 * 512 // self.lanes.n_packs))))
@@ -94,9 +100,16 @@ class Simulator(StepKernel):
         # (one vehicle per thread predicts the branch well: there it is faster, 0.10 against
         # 0.13 s for the plain-ground scene)
         self._branch_free = g.CHEAP_GRADIENT and self.lanes.L > 1
+        # a ground calling heightmap(x, y): the batch's terrains in fields (terrain_field.py)
+        self._heightmap = bool(g.USES_HEIGHTMAP)
+        self._pure_heightmap = self._heightmap and scene.ground_expr.pure_heightmap
+        self.terrain = (TerrainField(self.batch.terrain, self.batch.terrain_index, fp, self.lanes)
+                        if self._heightmap else None)
         self.dt = float(scene["run.dt"])
         self.steps_per_frame = scene.steps_per_frame
         self.step_count = 0
+        # implicit spokes: the coupled solve's constant matrices for this dt (spoke_fields.py)
+        self.spokes = SpokeFields(self.batch, self.dt, fp, self.lanes) if self._implicit_spokes else None
         bytes_per_frame = self.lanes.n_packs * self.lanes.L * RECORD_COLUMNS * np.dtype(np.float64).itemsize
         self.max_chunk = int(max(1, min(4096, _RECORD_BYTES // bytes_per_frame)))
         C = self.max_chunk
@@ -261,8 +274,12 @@ class Simulator(StepKernel):
         self._per_vehicle = {k: np.array(v, dtype=float) for k, v in (per_vehicle or {}).items()}
         self.model.load(self.batch)
         self.control.load(self.batch)
+        if self.terrain is not None:
+            self.terrain.load(self.batch.terrain, self.batch.terrain_index)
         self.dt = float(scene["run.dt"])
         self.steps_per_frame = scene.steps_per_frame
+        if self.spokes is not None:
+            self.spokes.load(self.batch, self.dt)
         self.reset()
 
     def reset(self) -> None:
@@ -285,22 +302,48 @@ class Simulator(StepKernel):
         rows = np.flatnonzero(mask)
         if rows.size == 0 and not per_vehicle:
             return
+        values = {k: v.copy() for k, v in self._per_vehicle.items()}   # kept only if all is well
         for k, v in (per_vehicle or {}).items():
             given = np.asarray(v, dtype=float)
             if given.shape[:1] not in ((B,), (rows.size,)):
                 raise ValueError(f"reset_vehicles: per-vehicle {k} must have {B} or {rows.size} rows, "
                                  f"got shape {given.shape}")
-            if k not in self._per_vehicle:
+            if k not in values:
                 old = self.batch.values[k]
-                self._per_vehicle[k] = np.array(old["value"] if isinstance(old, dict) else old, dtype=float)
-            self._per_vehicle[k][rows] = given[rows] if given.shape[0] == B else given
+                values[k] = np.array(old["value"] if isinstance(old, dict) else old, dtype=float)
+            values[k][rows] = given[rows] if given.shape[0] == B else given
         if rows.size == 0:
+            self._per_vehicle = values
             return
-        sub = build_batch(self.scene, rows.size, {k: v[rows] for k, v in self._per_vehicle.items()})
+        sub = build_batch(self.scene, rows.size, {k: v[rows] for k, v in values.items()})
+        if self.terrain is not None:
+            self._terrain_rows(sub)
+        self._per_vehicle = values
         self._set_batch_rows(sub, rows)
         if per_vehicle:
             self.model.load_rows(sub, rows)
+            if self.terrain is not None:
+                self.terrain.load_rows(self.batch.terrain, sub.terrain_index, rows)
+            if self.spokes is not None:
+                self.spokes.load_rows(sub, self.dt, rows)
         self.state.load_rows(sub, rows)
+
+    def _terrain_rows(self, sub: Batch) -> None:
+        """Point a sub-batch's vehicles at this batch's copies of their terrains (its
+        ``terrain_index`` and the parameters' index column); a terrain this batch does not
+        have (e.g. a new roughness) cannot be added to the compiled node table."""
+        mine = self.batch.terrain.heightmaps
+        where = []
+        for hm in sub.terrain.heightmaps:
+            k = next((i for i, h in enumerate(mine) if h.shape == hm.shape and h.size == hm.size
+                      and h.origin == hm.origin and np.array_equal(h.heights, hm.heights)), None)
+            if k is None:
+                raise SceneError(f"reset_vehicles: terrain {hm.source} is not one of this batch's "
+                                 f"{len(mine)} terrains; use reload() for new terrains")
+            where.append(k)
+        sub.terrain_index = np.asarray(where, dtype=np.int64)[sub.terrain_index]
+        sub.ground_params[:, -1] = sub.terrain_index
+        sub.terrain = self.batch.terrain
 
     def _set_batch_rows(self, sub: Batch, rows: np.ndarray) -> None:
         """Copy a batch of ``len(rows)`` vehicles into rows ``rows`` of this one's arrays."""

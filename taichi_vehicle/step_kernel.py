@@ -24,8 +24,9 @@ from .passes.apply_steering import turn_about_z, update_steer_angle, wheel_angle
 from .passes.eval_controls import schedule_value
 from .passes.eval_ground_contacts import contact_force
 from .passes.eval_springs import spring_force
-from .passes.implicit_spokes import body_reaction, implicit_spoke_correction, outer_packed, spoke_row
 from .passes.integrate import angular_velocity, integrate_group
+from .passes.sample_heightmap import sample_heightmap
+from .step_coupled import CoupledWheels
 from .passes.rotate_rigid_groups import orthonormalize, rotate_group
 
 # per-frame record columns: body_com 3, body_vel 3, wheel_spin 4, body_R 9, body_omega 3,
@@ -36,7 +37,7 @@ RECORD_COLUMNS = sum(RECORDS.values())
 
 
 @ti.data_oriented
-class StepKernel:
+class StepKernel(CoupledWheels):
     """The kernels of a :class:`~taichi_vehicle.Simulator` (lane form)."""
 
     # ------------------------------------------------------------------ kernels
@@ -54,22 +55,37 @@ class StepKernel:
         (plane: 2.1 against 2.9 M vehicle-steps/s). Otherwise it is computed only when some
         lane is in contact."""
         x, y, z = row(p, 0), row(p, 1), row(p, 2)
-        H = self._ground_H(x, y, z, q)
+        hm, hmx, hmy = x * 0.0, x * 0.0, x * 0.0
+        if ti.static(self._heightmap):
+            # 3a. the terrain's height and gradient (skipped where every lane is above its
+            # terrain's highest point, when H is exactly z - heightmap(x, y))
+            tf = self.terrain
+            gi, gf = load_rows(tf.grid_i, (pk,), 3), load_rows(tf.grid_f, (pk,), 7)
+            if ti.static(self._pure_heightmap):
+                top = row(gf, 6)
+                hm = top
+                need = z < top
+                if need.any():
+                    h_, hx_, hy_ = sample_heightmap(tf.nodes, ti.static(self.lanes.L), gi, gf, x, y, need)
+                    hm, hmx, hmy = ti.select(need, h_, top), hx_, hy_
+            else:
+                hm, hmx, hmy = sample_heightmap(tf.nodes, ti.static(self.lanes.L), gi, gf, x, y, x == x)
+        H = self._ground_H(x, y, z, q, hm)
         f = zero3(H)
         fn = H * 0.0
         depth = H * 0.0
         inside = H < 0.0
         if ti.static(self._branch_free):
-            f, fn, depth = self._contact(pk, q, x, y, z, u, inside, f)
+            f, fn, depth = self._contact(pk, q, x, y, z, u, inside, f, hm, hmx, hmy)
         else:
             if inside.any():
-                f, fn, depth = self._contact(pk, q, x, y, z, u, inside, f)
+                f, fn, depth = self._contact(pk, q, x, y, z, u, inside, f, hm, hmx, hmy)
         return f, fn, depth
 
     @ti.func
-    def _contact(self, pk, q, x, y, z, u, inside, f):
+    def _contact(self, pk, q, x, y, z, u, inside, f, hm, hmx, hmy):
         m = self.model
-        H, gx, gy, gz = self._ground_H_grad(x, y, z, q)
+        H, gx, gy, gz = self._ground_H_grad(x, y, z, q, hm, hmx, hmy)
         fc, fn, depth = contact_force(u, H, gx, gy, gz, m.ground_stiffness[pk], m.ground_friction[pk],
                                       m.ground_damping[pk], m.ground_friction_reg[pk])
         return select_rows(inside, fc, f), ti.select(inside, fn, 0.0), ti.select(inside, depth, 0.0)
@@ -101,13 +117,24 @@ class StepKernel:
         the body's COM) that its spokes put on the body, the squared speed of its centre and
         the deepest penetration of its rim points. The wheel's state and its ground normal
         force are updated in place in ``State`` (in lanes still alive)."""
+        Fw, Tw, Fs, Ts, deepest, fn_sum, Rw = self._wheel_forces(pk, q, w, dt, xb, vb, wb, Rb, steer,
+                                                                 throttle, brake)
+        v2 = self._integrate_wheel(pk, w, dt, Fw, Tw, Rw, alive, fn_sum)
+        return Fs, Ts, v2, deepest
+
+    @ti.func
+    def _wheel_forces(self, pk, q, w, dt, xb, vb, wb, Rb, steer, throttle, brake):
+        """Passes 1-4 for wheel ``w``: its force and torque (world, about its centre), the
+        force and torque its spokes and motor put on the body (about the body's COM), the
+        deepest penetration of its rim points, its ground normal force and its rotated
+        orientation (the first half of the rotation with run.integrator's split rotation)."""
         m, s, c = self.model, self.state, self.control
         fast = ti.static(self.fast)
         I = (pk, w)
         # 1. rotate the wheel
         R0 = load_rows(s.R, I, 9)
         ww = load_rows(s.omega, I, 3)
-        Rw = rotate_group(R0, ww, dt, fast)
+        Rw = rotate_group(R0, ww, dt * ti.static(0.5 if self._split_rotation else 1.0), fast)
         xw, vw = load_rows(s.x, I, 3), load_rows(s.v, I, 3)
         # 1b. steering turns the axle points about the kingpin
         a0b, a1b, axb = self._axle_geometry(pk, w, steer)
@@ -123,8 +150,6 @@ class StepKernel:
         Fa1 = zero3(zero)
         fn_sum = zero
         deepest = zero
-        implicit = ti.static(self.integrator == "implicit_spokes")
-        Cj = ti.Matrix.rows([zero] * ti.static(21 if implicit else 1))   # sum of j j^T (5a)
         # 2.+3. spokes and ground on every rim point; the point's state is a temporary
         for r in range(self.n_rim):
             rr = matvec(Rw, load_rows(m.rim_offset, (pk, w, r), 3))
@@ -140,8 +165,6 @@ class StepKernel:
             Tw += cross(rr, fp)
             Fa0 -= f0
             Fa1 -= f1
-            if ti.static(implicit):
-                Cj += outer_packed(spoke_row(pa0, p, rr)) + outer_packed(spoke_row(pa1, p, rr))
         # 4. motor and brake torque about the axle, the reaction on the body; extra torque
         axis = matvec(Rb, axb)
         inv_Iw = load_rows(m.inv_inertia, I, 9)
@@ -158,26 +181,31 @@ class StepKernel:
         Tw += tw + axis * bc(tau)
         tb -= axis * bc(tau)
         Fs, Ts = Fa0 + Fa1, cross(a0, Fa0) + cross(a1, Fa1) + tb
-        if ti.static(implicit):
-            # 5a. the spoke dashpots implicit for the wheel; the body gets the opposite
-            # (in the freely falling frame: gravity accelerates wheel and body alike, so it is
-            # left out of the right-hand side and a free fall stays exact)
-            Fg = vec3(zero, zero, -m.gravity[pk] / m.inv_mass[pk, w])
-            Fc, Tc = implicit_spoke_correction(Cj, D, 1.0 / m.inv_mass[pk, w], Rw, inv_Iw, Fw - Fg, Tw, dt)
-            Fw += Fc
-            Tw += Tc
-            Fr, Tr = body_reaction(Fc, Tc, xw, xb)
-            Fs += Fr
-            Ts += Tr
-        # 5. integrate the wheel (lanes of frozen vehicles keep their state)
+        return Fw, Tw, Fs, Ts, deepest, fn_sum, Rw
+
+    @ti.func
+    def _integrate_wheel(self, pk, w, dt, Fw, Tw, Rw, alive, fn_sum):
+        """Pass 5 for wheel ``w`` under force ``Fw`` and torque ``Tw`` from its rotated
+        orientation ``Rw`` (lanes of frozen vehicles keep their state); returns the squared
+        speed of its centre."""
+        m, s = self.model, self.state
+        fast = ti.static(self.fast)
+        I = (pk, w)
+        R0 = load_rows(s.R, I, 9)
+        ww = load_rows(s.omega, I, 3)
+        xw, vw = load_rows(s.x, I, 3), load_rows(s.v, I, 3)
+        inv_Iw = load_rows(m.inv_inertia, I, 9)
         xn, vn, ln = integrate_group(xw, vw, load_rows(s.L, I, 3), Fw, Tw, m.inv_mass[pk, w], dt)
         store_rows(s.x, I, select_rows(alive, xn, xw))
         store_rows(s.v, I, select_rows(alive, vn, vw))
         store_rows(s.L, I, select_rows(alive, ln, load_rows(s.L, I, 3)))
+        if ti.static(self._split_rotation):
+            # 5b. the second half of the rotation, with the new angular velocity
+            Rw = rotate_group(Rw, angular_velocity(Rw, inv_Iw, ln), 0.5 * dt, fast)
         store_rows(s.R, I, select_rows(alive, Rw, R0))
         store_rows(s.omega, I, select_rows(alive, angular_velocity(Rw, inv_Iw, ln), ww))
         s.wheel_normal_force[I] = ti.select(alive, fn_sum, s.wheel_normal_force[I])
-        return Fs, Ts, dot(vn, vn), deepest
+        return dot(vn, vn)
 
     @ti.kernel
     def _advance(self, n_frames: ti.i32, substeps: ti.i32, dt: float, step0: ti.i32, close_last: ti.i32):
@@ -223,7 +251,8 @@ class StepKernel:
                             steer = ti.select(alive, update_steer_angle(steer, command, m.max_steer_angle[pk],
                                                                         m.steer_rate[pk], dt), steer)
                             # 1. rotate the body (the wheels rotate in _step_wheel)
-                            Rb_new = rotate_group(Rb, wb, dt, fast)
+                            # (split rotation: the first half, with the old angular velocity)
+                            Rb_new = rotate_group(Rb, wb, dt * ti.static(0.5 if self._split_rotation else 1.0), fast)
                             Fb = vec3(zero, zero, -m.gravity[pk] / m.inv_mass[pk, BODY])
                             Tb = zero3(zero)
                             # 3. ground on the body's own points (a flipped car lands on them)
@@ -238,15 +267,24 @@ class StepKernel:
                                     Tb += cross(a, fa)
                             # 1.-5. each wheel: rotate, spokes, ground, drive, integrate
                             ok = alive
-                            for w in range(4):
-                                fw, tw, v2, dw = self._step_wheel(pk, q, w, dt, xb, vb, wb, Rb_new, alive,
-                                                                  steer, throttle, brake)
-                                deepest = ti.max(deepest, dw)
-                                Fb += fw
-                                Tb += tw
-                                ok = ok & (v2 < vmax2)          # False for NaN
+                            if ti.static(self._implicit_spokes):
+                                # 5a. the spoke dashpots implicit, wheels and body together
+                                Fb, Tb, ok, deepest = self._coupled_wheels(pk, q, dt, xb, vb, wb, Rb_new, alive, steer,
+                                                                           throttle, brake, Fb, Tb, ok, deepest, vmax2)
+                            else:
+                                for w in range(4):
+                                    fw, tw, v2, dw = self._step_wheel(pk, q, w, dt, xb, vb, wb, Rb_new, alive,
+                                                                      steer, throttle, brake)
+                                    deepest = ti.max(deepest, dw)
+                                    Fb += fw
+                                    Tb += tw
+                                    ok = ok & (v2 < vmax2)          # False for NaN
                             # 5. integrate the body
                             xn, vn, ln = integrate_group(xb, vb, Lb, Fb, Tb, m.inv_mass[pk, BODY], dt)
+                            if ti.static(self._split_rotation):
+                                # 5b. the second half of the rotation, with the new angular velocity
+                                Rb_new = rotate_group(Rb_new, angular_velocity(Rb_new, load_rows(m.inv_inertia, I, 9), ln),
+                                                      0.5 * dt, fast)
                             wn = angular_velocity(Rb_new, load_rows(m.inv_inertia, I, 9), ln)
                             xb, vb = select_rows(alive, xn, xb), select_rows(alive, vn, vb)
                             Lb, wb = select_rows(alive, ln, Lb), select_rows(alive, wn, wb)
@@ -259,9 +297,11 @@ class StepKernel:
                         step += 1
                     if f < n_frames - 1 or close_last != 0:
                         # end of frame: remove round-off drift of the orientations, record it
-                        Rb = orthonormalize(Rb)
+                        # (frozen vehicles keep their state exactly)
+                        Rb = select_rows(alive, orthonormalize(Rb), Rb)
                         for w in range(4):
-                            store_rows(s.R, (pk, w), orthonormalize(load_rows(s.R, (pk, w), 9)))
+                            Rw = load_rows(s.R, (pk, w), 9)
+                            store_rows(s.R, (pk, w), select_rows(alive, orthonormalize(Rw), Rw))
                         nan3 = vec3(nan, nan, nan)
                         store_rows(self._rec_com, (f, pk), select_rows(alive, xb, nan3))
                         store_rows(self._rec_vel, (f, pk), select_rows(alive, vb, nan3))

@@ -1,9 +1,12 @@
 """The benchmark's tools (tools/bench*.py, tools/peak_flops.py): machine description, ratios,
-report formatting and argument parsing, on small synthetic result documents. Fast: nothing
-here benchmarks or compiles a kernel."""
+report formatting and argument parsing, on small synthetic result documents. Fast: only
+``test_tiny_run_with_another_scheme_and_dt`` and ``test_tiny_heightmap_run`` compile kernels
+(B = 16, a few steps)."""
 
 import argparse
 import io
+import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -178,3 +181,172 @@ def test_workers_and_flops():
 def test_bench_files_stay_small():
     for f in [TOOLS / "bench.py", *TOOLS.glob("bench_*.py")]:
         assert len(f.read_text().splitlines()) < 400, f.name
+
+
+def _with_schemes(doc):
+    """``_doc()`` plus Taichi f32 points of other schemes and time steps at B = 4,096."""
+    def row(integrator, dt, rate):
+        return {"impl": "taichi", "fp": 32, "B": 4096, "integrator": integrator, "dt": dt, "repeats": [rate],
+                "vehicle_steps_per_s": rate, "min": rate, "max": rate, "sim_seconds_per_s": rate * dt,
+                "peak_rss_mb": 100.0, "state_bytes_per_vehicle": 3536.0, "lanes": 8}
+    doc["results"] += [row("split_euler", 2e-3, 8.0e5), row("semi_implicit_euler", 1e-3, 1.0e6)]
+    return doc
+
+
+def test_sim_time_ratios_against_the_paper_scheme():
+    doc = _with_schemes(_doc())                 # the paper's rows have no integrator/dt: older JSON
+    rt = bench_table.ratios(doc)
+    st = {(x["integrator"], x["dt"]): x for x in rt["sim_time"]}
+    assert st[("split_euler", 2e-3)]["ratio"] == pytest.approx(0.8 * 2e-3 / 5e-5)        # 32x
+    assert st[("split_euler", 2e-3)]["steps_ratio"] == pytest.approx(0.8)
+    assert st[("semi_implicit_euler", 1e-3)]["ratio"] == pytest.approx(20.0)
+    assert {(x["fp"], x["B"]) for x in rt["sim_time"]} == {(32, 4096)}
+    rows = [r for r in rt["rows"] if r["impl"] == "taichi"]
+    assert len(rows) == 2 and rows[0]["x_numpy_1p"] == pytest.approx(100.0)        # the paper's rows only
+    out = io.StringIO()
+    bench_table.print_table(doc, out)
+    text = out.getvalue()
+    line = ("split_euler dt=2e-3 / paper's scheme dt=5e-5: 32x simulated vehicle-seconds per wall second "
+            "(B=4096, f32")
+    assert line in text and text.index(line) < text.index("impl        fp")          # first in the ratios
+    assert "split_euler           2e-3" in text
+    md = bench_report.section([("machine A", doc, {})])                  # the report: the paper's scheme only
+    assert md == bench_report.section([("machine A", _doc(), {})])
+    assert bench_table.fmt_dt(5e-5) == "5e-5" and bench_table.fmt_dt(1.5e-3) == "1.5e-3"
+
+
+def test_integrator_and_dt_options():
+    c = bench.config(bench.parse_args(["--quick", "--integrator", "split_euler,semi_implicit_euler",
+                                       "--dt", "1e-3,5e-5"]))
+    assert c["schemes"] == [{"integrator": "semi_implicit_euler", "dt": 5e-5},      # the baseline first, once
+                            {"integrator": "split_euler", "dt": 1e-3}, {"integrator": "split_euler", "dt": 5e-5},
+                            {"integrator": "semi_implicit_euler", "dt": 1e-3}]
+    assert bench.config(bench.parse_args([]))["schemes"] == [{"integrator": "semi_implicit_euler", "dt": 5e-5}]
+    assert bench.window_steps(4000, 2e-3) == 100 and bench.window_steps(4000, 5e-5) == 4000
+    assert bench.window_steps(10, 1e-2) == 1
+    assert bench.check_schemes([{"integrator": "split_euler", "dt": 3e-3}]) is None
+    assert "run.dt" in bench.check_schemes([{"integrator": "split_euler", "dt": 0.5}])
+
+
+def test_unknown_integrator_is_a_clear_error(capsys):
+    with pytest.raises(SystemExit) as e:
+        bench.parse_args(["--integrator", "split_euler,leapfrog"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "leapfrog" in err and "split_euler" in err and "implicit_spokes" in err
+    with pytest.raises(SystemExit) as e:
+        bench.parse_args(["--dt", "-1e-3"])
+    assert e.value.code == 2
+
+
+def test_tiny_run_with_another_scheme_and_dt(tmp_path):
+    """The whole tool on 16 vehicles, a few steps: split_euler at dt = 1e-3 beside the paper's
+    scheme at 5e-5 (Taichi f64; NumPy on one process, the paper's scheme only)."""
+    out = tmp_path / "bench.json"
+    cmd = [sys.executable, str(TOOLS / "bench.py"), "--quick", "--sizes", "16", "--fp", "64", "--numpy-procs", "1",
+           "--integrator", "split_euler", "--dt", "1e-3", "--warmup", "20", "--window", "100", "--target", "0.01",
+           "--no-cli", "--no-peak", "--no-plain", "--cache-dir", str(tmp_path / "cache"), "--json", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    doc = json.loads(out.read_text())
+    res = {(r["impl"], r.get("integrator"), r.get("dt")): r for r in doc["results"]}
+    assert not [r for r in doc["results"] if r.get("error")], doc["results"]
+    base, new = res[("taichi", "semi_implicit_euler", 5e-5)], res[("taichi", "split_euler", 1e-3)]
+    for r in (base, new, res[("numpy-1p", "semi_implicit_euler", 5e-5)]):
+        assert r["sim_seconds_per_s"] == pytest.approx(r["vehicle_steps_per_s"] * r["dt"])
+    assert (base["window_steps"], new["window_steps"]) == (100, 5)          # the same simulated time
+    assert not any(r["impl"].startswith("numpy") and r.get("integrator") == "split_euler" for r in doc["results"])
+    (st,) = doc["sim_time_ratios"]
+    assert (st["integrator"], st["dt"], st["fp"], st["B"]) == ("split_euler", 1e-3, 64, 16)
+    assert st["ratio"] == pytest.approx(new["sim_seconds_per_s"] / base["sim_seconds_per_s"])
+    assert doc["ratios"]["sim_time"] == doc["sim_time_ratios"]
+    assert "split_euler dt=1e-3 / paper's scheme dt=5e-5: " in proc.stdout
+    assert "NumPy reference: the paper's scheme at dt = 5e-5 only" in proc.stdout
+    assert {r.get("ground") for r in doc["results"]} == {"expr"}                 # the default: no heightmap
+    assert doc["ground_ratios"] == [] and "heightmap" not in doc and doc["config"]["grounds"] == ["expr"]
+    assert "heightmap" not in proc.stdout
+
+
+def test_ground_options():
+    c = bench.config(bench.parse_args(["--quick", "--ground", "heightmap", "--heightmap-shape", "64"]))
+    assert c["grounds"] == ["expr_fixedA", "heightmap"] and c["heightmap_shape"] == [64, 64]
+    c = bench.config(bench.parse_args(["--ground", "heightmap,expr"]))
+    assert c["grounds"] == ["expr", "expr_fixedA", "heightmap"] and c["heightmap_shape"] == [1024, 1024]
+    assert bench.config(bench.parse_args([]))["grounds"] == ["expr"]
+    assert bench.parse_args(["--heightmap-shape", "256x128"]).heightmap_shape == [256, 128]
+    for bad in (["--ground", "png"], ["--heightmap-shape", "2"], ["--heightmap-shape", "ax3"]):
+        with pytest.raises(SystemExit):
+            bench.parse_args(bad)
+    v = bench.tiled_values(5, ground="heightmap")
+    assert "ground.params.A" not in v and list(v["ground.terrain_index"]) == [0, 1, 0, 1, 0]
+    assert list(bench.tiled_values(3, ground="expr_fixedA")["ground.params.A"]) == [0.5] * 3
+    assert len(set(bench.tiled_values(16)["ground.params.A"])) == 16               # expr: per-vehicle A
+
+
+def test_heightmap_files_and_extent(tmp_path):
+    import numpy as np
+    import bench_workload
+    hm = bench_workload.write_heightmaps(tmp_path, [33, 17])
+    assert hm["n_terrains"] == 2 and len(hm["files"]) == 2 and hm["shape"] == [33, 17]
+    h = np.load(hm["files"][1])
+    assert h.shape == (33, 17) and np.array_equal(h, np.load(hm["files"][0]))
+    x0, y0 = hm["origin"]
+    assert h[0, 0] == pytest.approx(0.5 * np.cos(x0)) and h[32, 0] == pytest.approx(0.5 * np.cos(x0 + 64.0))
+    assert x0 + 32.0 == pytest.approx(np.pi) and y0 == -32.0                        # centred on the start
+    assert bench_workload.write_heightmaps(tmp_path, [33, 17])["files"] == hm["files"]    # written once
+    assert bench_workload.extent_problem({"extent": [0.0, 8.0, -2.0, 2.0]}, hm) is None
+    assert "not within the heightmap" in bench_workload.extent_problem({"extent": [0.0, 34.0, -2.0, 2.0]}, hm)
+
+
+def _with_grounds(doc):
+    """``_doc()`` plus expr_fixedA and heightmap Taichi f32 rows at B = 4,096."""
+    def row(ground, rate, **kw):
+        return {"impl": "taichi", "fp": 32, "B": 4096, "ground": ground, "repeats": [rate], "vehicle_steps_per_s": rate,
+                "min": rate, "max": rate, "sim_seconds_per_s": rate * 5e-5, "peak_rss_mb": 100.0,
+                "state_bytes_per_vehicle": 3536.0, "lanes": 8, **kw}
+    doc["results"] += [row("expr_fixedA", 9.0e5), row("heightmap", 7.2e5, heightmap_shape=[1024, 1024], n_terrains=2)]
+    return doc
+
+
+def test_ground_ratios_and_table():
+    doc = _with_grounds(_doc())
+    rt = bench_table.ratios(doc)
+    (g,) = rt["ground"]
+    assert g["ratio"] == pytest.approx(0.8) and g["meets_target"] and (g["fp"], g["B"]) == (32, 4096)
+    rows = [r for r in rt["rows"] if r["impl"] == "taichi"]
+    assert len(rows) == 2 and rows[0]["x_numpy_1p"] == pytest.approx(100.0)      # the expr rows only
+    out = io.StringIO()
+    bench_table.print_table(doc, out)
+    text = out.getvalue()
+    line = ("heightmap 1024x1024 (2 terrains, per-vehicle index) / expression cosine (same A): 0.80 of its "
+            "vehicle-steps/s (B=4096, f32)")
+    assert line in text and text.index(line) < text.index("impl        fp")          # first in the ratios
+    assert "expr_fixedA" in text
+    assert bench_report.section([("machine A", doc, {})]) == bench_report.section([("machine A", _doc(), {})])
+
+
+def test_tiny_heightmap_run(tmp_path):
+    """--ground heightmap on 16 vehicles, a 64 x 64 heightmap, a few steps (Taichi f32): the
+    heightmap and expr_fixedA rows side by side, and their ratio."""
+    out = tmp_path / "bench.json"
+    cmd = [sys.executable, str(TOOLS / "bench.py"), "--quick", "--sizes", "16", "--fp", "32", "--impls", "taichi",
+           "--ground", "heightmap", "--heightmap-shape", "64", "--warmup", "20", "--window", "100",
+           "--target", "0.01", "--no-cli", "--no-peak", "--no-plain", "--cache-dir", str(tmp_path / "cache"),
+           "--json", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    doc = json.loads(out.read_text())
+    assert not [r for r in doc["results"] if r.get("error")], [r["error"][-2000:] for r in doc["results"]
+                                                               if r.get("error")]
+    res = {r["ground"]: r for r in doc["results"]}
+    assert set(res) == {"expr_fixedA", "heightmap"}                               # no expr: not asked
+    hm = res["heightmap"]
+    assert hm["heightmap_shape"] == [64, 64] and hm["n_terrains"] == 2 and hm["terrain_index_used"] == [0, 1]
+    assert "heightmap_shape" not in res["expr_fixedA"]
+    (g,) = doc["ground_ratios"]
+    assert g["ratio"] == pytest.approx(hm["vehicle_steps_per_s"] / res["expr_fixedA"]["vehicle_steps_per_s"])
+    assert (g["fp"], g["B"], g["heightmap_shape"], g["n_terrains"]) == (32, 16, [64, 64], 2)
+    assert doc["heightmap"]["shape"] == [64, 64] and doc["workload_fixedA"]["fixed_A"] == 0.5
+    assert doc["workload"] == doc["workload_fixedA"]
+    i = proc.stdout.index("heightmap 64x64 (2 terrains, per-vehicle index) / expression cosine (same A): ")
+    assert i < proc.stdout.index("Absolute figures")

@@ -10,7 +10,8 @@ import pytest
 from taichi_vehicle import cli
 from taichi_vehicle.scene import SCENES_DIR
 
-BUNDLED = sorted(p.stem for p in SCENES_DIR.glob("*.toml") if p.stem != "cosine_sweep")
+# the sweep scenes (a [sweep] table) run with `taichi-vehicle sweep`: tests/test_sweep.py
+BUNDLED = sorted(p.stem for p in SCENES_DIR.glob("*.toml") if "[sweep]" not in p.read_text())
 
 
 @pytest.mark.parametrize("name", BUNDLED)

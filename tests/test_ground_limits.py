@@ -239,8 +239,9 @@ def test_thousand_term_ground_compiles_steps_and_matches_numpy(tmp_path, monkeyp
     def evaluate():
         for i in range(n):
             q = mod.ground_prep(ti.Matrix([[0.0]]))
+            zero = ti.Vector([0.0])
             H, Hx, Hy, Hz = mod.ground_H_grad(ti.Vector([xs[i, 0]]), ti.Vector([xs[i, 1]]),
-                                              ti.Vector([xs[i, 2]]), q)
+                                              ti.Vector([xs[i, 2]]), q, zero, zero, zero)
             out[i, 0], out[i, 1], out[i, 2], out[i, 3] = H[0], Hx[0], Hy[0], Hz[0]
 
     t = time.perf_counter()

@@ -47,7 +47,7 @@ def test_rodrigues_matches_rotation_matrix():
     assert np.allclose(got, want, atol=1e-13)
 
 
-CASES = [(name, expr, params) for name, (expr, params) in BUNDLED.items()] + [
+CASES = [(name, expr, params) for name, (expr, params) in BUNDLED.items() if name != "heightmap"] + [
     ("custom", "z - 0.3*sin(a*x)*cos(b*y) + abs(x)/10 - exp(-y**2)", {"a": 1.3, "b": 0.7}),
 ]
 
@@ -80,8 +80,8 @@ def test_ground_gradient_against_finite_differences(name, expr, params):
         for i in range(n):
             q = mod.ground_prep(pv)
             x, y, z = ti.Vector([pts[i][0]]), ti.Vector([pts[i][1]]), ti.Vector([pts[i][2]])
-            h_, a, b, c = mod.ground_H_grad(x, y, z, q)
-            h = mod.ground_H(x, y, z, q)
+            h_, a, b, c = mod.ground_H_grad(x, y, z, q, x * 0.0, x * 0.0, x * 0.0)
+            h = mod.ground_H(x, y, z, q, x * 0.0)
             res[i] = ti.Vector([h[0], a[0], b[0], c[0]])
             assert ti.abs(h_[0] - h[0]) <= 1e-12
 

@@ -379,6 +379,10 @@ def recommend(results: list, scenes: list, key: str = "within_tolerance", fps: l
     chaotic scene at one large dt from being recommended."""
     fps = sorted({r["fp"] for r in results}) if fps is None else list(fps)
     best = None
+    cost = {}
+    for r in results:
+        if r.get("wall_per_vehicle_second") is not None:
+            cost.setdefault((r["integrator"], r["dt"]), []).append(r["wall_per_vehicle_second"])
     for integ in sorted({r["integrator"] for r in results}):
         for dt in sorted({r["dt"] for r in results if r["integrator"] == integ}):
             rows = {(r["scene"], r["fp"]): r for r in results
@@ -386,8 +390,12 @@ def recommend(results: list, scenes: list, key: str = "within_tolerance", fps: l
             if not all((s, f) in rows and rows[s, f].get("available") and rows[s, f].get(key)
                        for s in scenes for f in fps):
                 break
-            if best is None or dt > best["dt"]:
-                best = {"integrator": integ, "dt": dt}
+            c = float(np.mean(cost.get((integ, dt), [np.inf])))
+            # the largest dt; of schemes reaching the same dt, the cheapest
+            if best is None or dt > best["dt"] or (dt == best["dt"] and c < best["_cost"]):
+                best = {"integrator": integ, "dt": dt, "_cost": c}
+    if best is not None:
+        best.pop("_cost")
     return best
 
 
@@ -666,6 +674,7 @@ def main(argv=None) -> int:
         if undamped else None,
         "recommended_damped": recommend(available, damped, fps=[REF_FP] if REF_FP in fps else None)
         if damped else None,
+        "recommended_by_class": None,
         "recommended_whole_run": recommend(available, scenes, key="within_2pct_whole_run",
                                            fps=[REF_FP] if REF_FP in fps else None),
         "largest_dt_per_scene": per_scene,
@@ -674,6 +683,8 @@ def main(argv=None) -> int:
         "command": "python tools/accuracy.py " + " ".join(_without_raw(argv if argv is not None else sys.argv[1:])),
         "wall_s": None,
     }
+    # what --fast uses (taichi_vehicle.integrators.RECOMMENDED): the class of the scene's spokes
+    out["recommended_by_class"] = {"undamped": out["recommended_undamped"], "damped": out["recommended_damped"]}
     out["wall_s"] = time.perf_counter() - t_start
     print(table(results, ref_info))
     print(f"\nrecommended: {out['recommended']} (by precision {out['recommended_by_fp']}; undamped scenes "

@@ -1,31 +1,63 @@
 """Throughput benchmark: the Taichi kernels (f32, f64) against the vectorised NumPy
-reference (tools/numpy_reference.py) on 1 and 2 processes.
+reference (tools/numpy_reference.py) on 1 and 2 processes, and simulated vehicle-seconds per
+wall second of an integration scheme and time step against the paper's scheme at dt = 5e-5.
 
     python tools/bench.py                       # the full run (several minutes; quiet machine!)
     python tools/bench.py --quick               # about a minute: B in {1, 256, 4096}, 1 repeat
     python tools/bench.py --json out.json --plot out.png
+    python tools/bench.py --quick --sizes 4096 --fp 32 --integrator split_euler --dt 1e-3,2e-3
+    python tools/bench.py --quick --sizes 4096 --fp 32 --impls taichi --ground heightmap
     taichi-vehicle bench ...                    # the same, through the CLI
 
 It prints the machine first (CPU model, family/model/stepping, SIMD flags, cores and the
 GEMM peak of tools/peak_flops.py, all recorded under ``machine`` in the JSON), then the
-ratios measured side by side in the run (Taichi over NumPy, f32 over f64, share of the
-peak), then the absolute figures, which differ 3-4x between machines of this kind.
+ratios measured side by side in the run (scheme and time step over the paper's, Taichi over
+NumPy, f32 over f64, share of the peak), then the absolute figures, which differ 3-4x between
+machines of this kind.
 
 Workload (tools/bench_workload.py): the cosine-wave scene with the paper's vehicle, 16
 different vehicles (ground amplitude, wheel spin, drive torque drawn per vehicle) tiled to
 B, all driving. A warm-up of ``--warmup`` steps (not timed, run once with the NumPy
 reference in float64 and shared by every implementation) brings them from the drop onto the
 ground to a driving state; every timed launch starts from that state, so the timed window is
-always the same ``--window`` steps of driving.
+always the same stretch of driving (``--window`` steps at dt = 5e-5).
+
+Schemes and time steps: ``--integrator NAME[,NAME...]`` (``run.integrator``:
+semi_implicit_euler, the paper's and the default, split_euler, implicit_spokes) and ``--dt
+DT[,DT...]`` (``run.dt``, default 5e-5) time every (integrator, dt) pair at every (fp, B)
+with the Taichi kernels, and always the baseline, the paper's scheme at dt = 5e-5, beside it.
+The warm state is the same for all: the one above, reached by the NumPy reference with the
+paper's scheme at 5e-5 (the same physical state whatever the scheme timed from it). The window
+(the most steps a timed launch takes from it) at another dt covers the same *simulated* time,
+``--window`` x 5e-5 s (``--window`` x 5e-5 / dt steps, at least 1): every scheme drives over
+(at most) the same stretch of the wave.
+Each result records ``integrator``, ``dt`` and ``sim_seconds_per_s`` = vehicle_steps_per_s x
+dt; ``ratios.sim_time`` (also ``sim_time_ratios``) holds, per (integrator, dt, fp, B) other
+than the baseline, its sim_seconds_per_s over the baseline's at the same fp and B, printed
+first. The NumPy reference implements only the paper's scheme: it is timed at dt = 5e-5 only,
+and the NumPy ratios and the share of the peak concern the paper's scheme at 5e-5 only.
+
+Grounds: ``--ground expr,heightmap`` (default expr, the workload above). ``heightmap`` times the
+same 16 vehicles on cosine_wave's cosine at one amplitude, A = 0.5 (a heightmap cannot vary A
+per vehicle without a terrain per vehicle), sampled into two identical ``--heightmap-shape``
+(default 1024 x 1024) .npy heightmaps of 64 m x 64 m centred on the start (written once to the
+cache folder or the run's temp folder), the vehicles alternating ``ground.terrain_index`` 0/1;
+and beside it the expression at the same fixed A (``expr_fixedA``), like for like. The NumPy
+reference has no heightmaps: both start from the fixed-A expression's warm state (the same
+ground up to the interpolation error, ``heightmap.max_interp_error_m``); the grid is checked to
+cover the points over warm-up and window. Rows record ``ground``, heightmap rows
+``heightmap_shape`` and ``n_terrains``; ``ground_ratios`` (printed first) holds heightmap over
+expr_fixedA vehicle-steps/s at the same (scheme, fp, B). Taichi only; NumPy runs on ``expr``.
 
 Every (implementation, precision, B) runs in a fresh subprocess (``--worker``,
 tools/bench_workers.py) so that ``ti.init``'s precision, the peak RSS and the compile times
 are its own. Taichi compile times: ``cold`` with an empty offline cache, ``warm`` from a
 second process on the same cache. Each repeat runs as many launches as it takes to fill
-``--target`` seconds of stepping; the figure is the median over ``--repeats`` repeats, min
-and max shown. The other parts: tools/bench_machine.py (machine), tools/bench_flops.py
-(flops per vehicle-step), tools/bench_cli_start.py (CLI start-up), tools/bench_table.py
-(terminal table, plot), tools/bench_report.py (the Results section of docs/PERFORMANCE.md).
+``--target`` seconds of stepping (compiled beforehand: no compile time in it); the figure is
+the median over ``--repeats`` repeats, min and max shown. The other parts:
+tools/bench_machine.py (machine), tools/bench_flops.py (flops per vehicle-step),
+tools/bench_cli_start.py (CLI start-up), tools/bench_table.py (terminal table, plot),
+tools/bench_report.py (the Results section of docs/PERFORMANCE.md).
 """
 
 from __future__ import annotations
@@ -44,13 +76,16 @@ import numpy as np
 if str(Path(__file__).resolve().parent) not in sys.path:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
 # the names tools/lane_study.py and older callers use are re-exported here
-from bench_cli_start import cli_start, stats  # noqa: E402
+from bench_cli_start import cli_start, stats  # noqa: E402,F401
 from bench_flops import flop_count, ground_calls, ground_ops  # noqa: E402,F401
 from bench_machine import add_peak, describe, machine_info, measure_peak, peak_line  # noqa: E402
-from bench_table import plot, print_table, ratios  # noqa: E402
-from bench_workers import MARK, WORKERS, _emit, run_worker  # noqa: E402,F401
-from bench_workload import (N_TEMPLATES, ROOT, TOOLS, _prepare_key, default_cache_dir,  # noqa: E402,F401
-                            light_import, template_values, tiled_values)
+from bench_table import derive, fmt_dt, plot, print_table, ratios  # noqa: E402,F401
+from bench_workers import (MARK, WORKERS, _available_mb, _emit, _predict_rss_mb,  # noqa: E402,F401
+                           prepare_grounds, run_plain, run_worker)
+from bench_workload import (HM_SHAPE, N_TEMPLATES, PAPER_DT, PAPER_INTEGRATOR, ROOT, TOOLS,  # noqa: E402,F401
+                            _dt_list, _ground_list, _integrator_list, _prepare_key, _shape_arg,
+                            check_schemes, default_cache_dir, grounds, integrator_names, is_paper_scheme,
+                            light_import, template_values, tiled_values, window_steps)
 
 __all__ = ["add_arguments", "main", "run", "parse_args", "config", "run_worker", "WORKERS", "MARK",
            "N_TEMPLATES", "ROOT", "TOOLS", "SIZES", "QUICK_SIZES", "machine_info", "flop_count",
@@ -63,27 +98,6 @@ QUICK_SIZES = (1, 256, 4096)
 
 def _log(msg):
     print(msg, file=sys.stderr, flush=True)
-
-
-def _predict_rss_mb(done: list, B: int, fp: int) -> float:
-    """Peak RSS at B from the points measured so far: the last one plus a per-vehicle slope,
-    from the last two points if they are far enough apart, else a generous 100 kB a vehicle
-    in float64 (the reference's temporaries are ~40 kB), half in float32."""
-    (b1, r1) = done[-1]
-    slope = (100.0 if fp == 64 else 50.0) / 1024.0          # MB per vehicle
-    if len(done) >= 2:
-        b0, r0 = done[-2]
-        if b1 >= 4 * b0 and r1 > r0:
-            slope = max(slope / 4, (r1 - r0) / (b1 - b0))
-    return r1 + slope * (B - b1)
-
-
-def _available_mb() -> float | None:
-    try:
-        import psutil
-        return psutil.virtual_memory().available / 2**20
-    except Exception:
-        return None
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -102,9 +116,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--numpy-budget", type=float, default=120.0,
                    help="skip a NumPy point whose calibration step predicts more than this many "
                         "seconds for its repeats (default 120)")
+    p.add_argument("--integrator", type=_integrator_list, default=None, metavar="NAME[,NAME...]",
+                   help="Taichi: time these run.integrator schemes (" + ", ".join(integrator_names())
+                        + f"; default {PAPER_INTEGRATOR}, the paper's), beside the paper's at dt = 5e-5")
+    p.add_argument("--dt", type=_dt_list, default=None, metavar="DT[,DT...]",
+                   help="Taichi: time steps to time each scheme at (default 5e-5), beside the paper's "
+                        "scheme at 5e-5; the window covers the same simulated time")
+    p.add_argument("--ground", type=_ground_list, default=None, metavar="expr[,heightmap]",
+                   help="Taichi: grounds to time (default expr); heightmap: cosine_wave's cosine at A = 0.5 "
+                        "in two heightmaps, per-vehicle terrain index, beside the expression at that A")
+    p.add_argument("--heightmap-shape", type=_shape_arg, default=None, metavar="N|NXxNY",
+                   help="nodes of the --ground heightmap (default 1024 = 1024x1024)")
     p.add_argument("--warmup", type=int, default=8000, help="untimed warm-up steps (default 8000 = 0.4 s)")
     p.add_argument("--window", type=int, default=10000,
-                   help="most steps of one timed launch, all from the warm state (default 10000)")
+                   help="most steps of one timed launch, all from the warm state (default 10000); at "
+                        "another --dt the same simulated time: window x 5e-5 / dt steps")
     p.add_argument("--cache-dir", default=None,
                    help="keep Taichi's offline cache (and the warm workload state) here between runs: "
                         "compile times are then not cold (default with --quick: "
@@ -147,39 +173,24 @@ def config(args) -> dict:
          "fp": [int(s) for s in (args.fp or "32,64").split(",") if s],
          "numpy_fp": [int(s) for s in (args.numpy_fp or ("64" if quick else "64,32")).split(",") if s],
          "numpy_procs": [int(s) for s in args.numpy_procs.split(",") if s]}
+    integrators = getattr(args, "integrator", None) or [PAPER_INTEGRATOR]
+    dts = getattr(args, "dt", None) or [PAPER_DT]
+    # the baseline first, then every other (integrator, dt), each once
+    schemes = [{"integrator": PAPER_INTEGRATOR, "dt": PAPER_DT}]
+    for i in integrators:
+        for dt in dts:
+            sc = {"integrator": i, "dt": float(dt)}
+            if not is_paper_scheme(sc) and sc not in schemes:
+                schemes.append(sc)
+    c["schemes"] = schemes
+    c["grounds"] = grounds(getattr(args, "ground", None) or ["expr"])
+    if "heightmap" in c["grounds"]:
+        c["heightmap_shape"] = list(getattr(args, "heightmap_shape", None) or HM_SHAPE)
     return c
 
 
-def prepare(doc, c, tmp, persistent) -> str | None:
-    """The warm state (from the persistent cache if there); its file, or None on failure."""
-    prep = {"kind": "prepare", "templates": N_TEMPLATES, "warmup": c["warmup"], "window": c["window"]}
-    state_file = str(Path(tmp) / "warm_state.npz")
-    cached = None
-    if persistent is not None:
-        key = _prepare_key(prep)
-        cached = (persistent / f"warm_state_{key}.npz", persistent / f"warm_state_{key}.json")
-    if cached and cached[0].exists() and cached[1].exists():
-        state_file = str(cached[0])
-        w = json.loads(cached[1].read_text())
-        _log(f"workload: warm state from {cached[0]}")
-    else:
-        _log(f"preparing the workload ({N_TEMPLATES} vehicles, {c['warmup']} warm-up steps, "
-             f"{c['window']}-step window)")
-        w = run_worker({**prep, "state_file": state_file})
-        if "error" in w:
-            _log(w["error"])
-            return None
-        if cached:
-            shutil.copyfile(state_file, cached[0])
-            cached[1].write_text(json.dumps(w))
-    doc["workload"] = w
-    _log(f"  rim points in contact {100 * w['rim_contact_fraction']:.1f}%, wheels in contact "
-         f"{100 * w['wheels_in_contact']:.0f}%, vehicles with a rim contact "
-         f"{100 * w['vehicles_with_rim_contact']:.0f}%, mean body speed {w['mean_body_speed']:.2f} m/s")
-    return state_file
-
-
-def run_taichi(doc, c, args, state_file, persistent, caches) -> None:
+def run_taichi(doc, c, args, states, persistent, caches) -> None:
+    """Every (fp, B, scheme, ground) point; ``states``: each ground's warm state file."""
     sizes, fps, quick = c["sizes"], c["fp"], c["quick"]
     mid = sizes[len(sizes) // 2]
     points = [(fp, B) for fp in fps for B in sizes]
@@ -188,13 +199,24 @@ def run_taichi(doc, c, args, state_file, persistent, caches) -> None:
         points = [(fp, B) for fp, B in points if fp == 32 or B == mid]
         doc["notes"].append(f"--quick: Taichi f64 measured at B = {mid} only, plain_ground in f32 only"
                             + ("" if persistent else f", the warm compile at B = {mid} only"))
-    for fp, B in points:
-        cache, gcache = caches(f"f{fp}-{B}")
+    hm = doc.get("heightmap")
+    for fp, B, sc, g in ((fp, B, sc, g) for fp, B in points for sc in c["schemes"] for g in c["grounds"]):
+        paper = is_paper_scheme(sc)
+        integ, dt = sc["integrator"], sc["dt"]
+        what = ("" if paper else f" {integ} dt={fmt_dt(dt)}") + ("" if g == "expr" else f" {g}")
+        cache, gcache = caches(f"f{fp}-{B}" + ("" if paper else f"-{integ}-{dt:g}") + ("" if g == "expr" else f"-{g}"))
+        state_file = states[g]
+        gspec = {} if g == "expr" else {"ground": g, **({"heightmap": hm} if g == "heightmap" else {})}
         env = {"TAICHI_VEHICLE_CACHE": gcache}
-        _log(f"taichi f{fp} B={B}: {'compile' if persistent else 'cold compile'} + timing")
+        _log(f"taichi f{fp} B={B}{what}: {'compile' if persistent else 'cold compile'} + timing")
+        win = window_steps(c["window"], dt)
         r = run_worker({"kind": "taichi", "fp": fp, "B": B, "cache": cache, "state_file": state_file,
-                        "target": c["target_s"], "repeats": c["repeats"], "window": c["window"]}, env)
-        row = {"impl": "taichi", "fp": fp, "B": B}
+                        "target": c["target_s"], "repeats": c["repeats"], "window": win, **gspec,
+                        **({} if paper else {"integrator": integ, "dt": dt})}, env)
+        row = {"impl": "taichi", "fp": fp, "B": B, "integrator": integ, "dt": dt, "window_steps": win,
+               "window_sim_s": win * dt, "ground": g}
+        if g == "heightmap":
+            row.update(heightmap_shape=list(hm["shape"]), n_terrains=hm["n_terrains"])
         if "error" in r:
             row["error"] = r["error"]
             _log(r["error"])
@@ -202,8 +224,9 @@ def run_taichi(doc, c, args, state_file, persistent, caches) -> None:
             continue
         warm = warm_build = None
         if persistent is None and (not quick or (B == mid and fp == fps[0])):
-            wr = run_worker({"kind": "taichi", "fp": fp, "B": B, "cache": cache,
-                             "state_file": state_file, "compile_only": True}, env)
+            wr = run_worker({"kind": "taichi", "fp": fp, "B": B, "cache": cache, "state_file": state_file,
+                             "compile_only": True, **gspec, **({} if paper else {"integrator": integ, "dt": dt})},
+                            env)
             warm, warm_build = wr.get("compile_s"), wr.get("build_s")
             row["warm_process"] = wr
         row.update(r)
@@ -216,17 +239,31 @@ def run_taichi(doc, c, args, state_file, persistent, caches) -> None:
             row["compile_s_persistent_cache"] = r["compile_s"]
             row["build_s_persistent_cache"] = r["build_s"]
         doc["results"].append(row)
-        _log(f"  {np.median(r['repeats']):.3g} vehicle-steps/s, compile "
+        if r.get("diverged"):
+            doc["notes"].append(f"taichi f{fp} B={B}{what}: {r['diverged']} vehicle(s) diverged in the window")
+        _log(f"  {np.median(r['repeats']):.3g} vehicle-steps/s, {np.median(r['repeats']) * dt:.3g} "
+             "simulated vehicle-s/s, compile "
              f"{'(persistent cache) ' if persistent else 'cold '}{r['compile_s']:.2f} s"
              + (f", warm {warm:.2f} s" if warm is not None else ""))
 
 
 def run_numpy(doc, c, args, state_file) -> None:
+    if state_file is None:
+        doc["notes"].append("NumPy reference: the expression ground with per-vehicle A only (--ground expr): "
+                            "not measured")
+        return
+    others = [f"{sc['integrator']} dt={fmt_dt(sc['dt'])}" for sc in c["schemes"] if not is_paper_scheme(sc)]
+    if others:
+        msg = ("NumPy reference: the paper's scheme at dt = 5e-5 only (it implements no other); "
+               f"skipped for {', '.join(others)}")
+        _log(msg)
+        doc["notes"].append(msg)
     for fp in c["numpy_fp"]:
         for procs in c["numpy_procs"]:
             done = []                 # (B, peak RSS MB) measured so far
             for B in c["sizes"]:
-                row = {"impl": f"numpy-{procs}p", "fp": fp, "B": B, "processes": procs}
+                row = {"impl": f"numpy-{procs}p", "fp": fp, "B": B, "processes": procs,
+                       "integrator": PAPER_INTEGRATOR, "dt": PAPER_DT, "ground": "expr"}
                 avail = _available_mb()
                 if done and avail is not None:
                     need = _predict_rss_mb(done, B, fp)
@@ -257,48 +294,14 @@ def run_numpy(doc, c, args, state_file) -> None:
                                             "process(es) had vehicles to step")
 
 
-def run_plain(doc, c, args, caches) -> None:
-    doc["b1_target"] = []
-    for fp in (c["fp"][:1] if c["quick"] and args.fp is None else c["fp"]):
-        # the defaults (IEEE arithmetic, one lane), and tv.init(fast_math=True)
-        for variant in ("default", "fast_math"):
-            _log(f"B = 1 target: plain_ground f{fp}, 100,000 steps, {variant}")
-            ti_c, gr_c = caches(f"plain-f{fp}-{variant}")
-            r = run_worker({"kind": "plain", "fp": fp, "cache": ti_c, "fast_math": variant == "fast_math",
-                            "repeats": max(3, c["repeats"])}, {"TAICHI_VEHICLE_CACHE": gr_c})
-            r["fp"] = fp
-            r["variant"] = variant
-            doc["b1_target"].append(r)
-
-
-def derive(doc, dt: float) -> None:
-    """Rates (median, min, max), simulated seconds per second, share of the GEMM peak, and
-    the ratios between points (``speedup_vs_numpy_*`` on the Taichi rows, ``doc['ratios']``)."""
-    flops = doc["flops"]
-    for r in doc["results"]:
-        if r.get("repeats") and not r.get("skipped") and not r.get("error"):
-            s = stats(r["repeats"])
-            r["vehicle_steps_per_s"], r["min"], r["max"] = s["median"], s["min"], s["max"]
-            r["sim_seconds_per_s"] = s["median"] * dt
-            if doc.get("peak"):
-                pk = doc["peak"]["float32" if r["fp"] == 32 else "float64"]["gflops"]
-                r["share_of_peak"] = s["median"] * flops["per_vehicle_step"] / (pk * 1e9)
-                r["gflops"] = s["median"] * flops["per_vehicle_step"] / 1e9
-    doc["ratios"] = ratios(doc)
-    by_key = {(r["impl"], r["fp"], r["B"]): r for r in doc["results"]}
-    for row in doc["ratios"]["rows"]:
-        if row["impl"] == "taichi":
-            r = by_key[(row["impl"], row["fp"], row["B"])]
-            for procs in (1, 2):
-                if f"x_numpy_{procs}p" in row:
-                    r[f"speedup_vs_numpy_{procs}p"] = row[f"x_numpy_{procs}p"]
-                    r[f"speedup_vs_numpy_{procs}p_fp"] = row[f"x_numpy_{procs}p_fp"]
-
-
 def run(args) -> int:
     t_start = time.perf_counter()
     c = config(args)
     quick = c["quick"]
+    err = check_schemes(c["schemes"])         # a time step the scene refuses: before anything runs
+    if err:
+        print(f"bench: {err}", file=sys.stderr)
+        return 2
     doc = {"machine": machine_info(), "config": c, "results": [], "notes": []}
     for line in describe(doc["machine"], with_peak=False):
         print(line, flush=True)
@@ -327,8 +330,8 @@ def run(args) -> int:
         return str(Path(tmp) / f"ticache-{tag}"), str(Path(tmp) / f"grcache-{tag}")
 
     try:
-        state_file = prepare(doc, c, tmp, persistent)
-        if state_file is None:
+        states = prepare_grounds(doc, c, tmp, persistent, _log)
+        if states is None:
             return 1
         w = doc["workload"]
         light_import()
@@ -338,11 +341,13 @@ def run(args) -> int:
         doc["flops"] = flop_count(w["n_rim"], ground_ops(sc.ground_expr), w["contacts_per_vehicle_step"],
                                   ground_calls(sc.ground_expr))
         if "taichi" in c["impls"]:
-            run_taichi(doc, c, args, state_file, persistent, caches)
+            run_taichi(doc, c, args, states, persistent, caches)
         if "numpy" in c["impls"]:
-            run_numpy(doc, c, args, state_file)
+            run_numpy(doc, c, args, states.get("expr"))
+        if len(c["schemes"]) > 1 and "taichi" not in c["impls"]:
+            doc["notes"].append("--integrator/--dt time the Taichi kernels only: not measured (--impls)")
         if "taichi" in c["impls"] and not args.no_plain:
-            run_plain(doc, c, args, caches)
+            run_plain(doc, c, args, caches, _log)
         if not args.no_cli:
             _log("CLI start-up")
             doc["cli_start"] = cli_start(1 if quick else 3, _log, persistent)

@@ -41,6 +41,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
+# the physics the documented figures were measured with (docs/ENVS.md): the paper's scheme at
+# dt = 1e-3, 20 steps per 50 Hz control step (the environments' defaults are now the
+# recommended split_euler at 2.5e-4, 80 steps: 4 times the work per control step)
+PHYSICS = {"dt": 1e-3, "substeps": 20, "integrator": "semi_implicit_euler"}
+
+
 def machine() -> dict:
     from taichi_vehicle.runtime import cpu_model
 
@@ -71,7 +77,7 @@ def bench_env_raw(task: str, B: int, rounds: int, block_steps: int, fp: int | No
     from taichi_vehicle.envs import VehicleVectorEnv
 
     t0 = time.perf_counter()
-    env = VehicleVectorEnv(num_envs=B, task=task, fp=fp)
+    env = VehicleVectorEnv(num_envs=B, task=task, fp=fp, **PHYSICS)
     setup = time.perf_counter() - t0
     env.reset(seed=0)
     if stagger:
@@ -133,7 +139,7 @@ def bench_sync(task: str, B: int, steps: int, fp: int | None) -> dict:
     from taichi_vehicle.envs import VehicleEnv
 
     t0 = time.perf_counter()
-    envs = gym.vector.SyncVectorEnv([functools.partial(VehicleEnv, task=task, vehicle_id=i, fp=fp)
+    envs = gym.vector.SyncVectorEnv([functools.partial(VehicleEnv, task=task, vehicle_id=i, fp=fp, **PHYSICS)
                                      for i in range(B)])
     setup = time.perf_counter() - t0
     envs.reset(seed=0)

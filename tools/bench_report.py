@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT / "tools") not in sys.path:
     sys.path.insert(0, str(ROOT / "tools"))
 
-from bench_table import ratios  # noqa: E402
+from bench_table import paper_scheme_doc, ratios  # noqa: E402
 
 ALL_SIZES = (1, 16, 256, 4096, 65536)
 
@@ -305,7 +305,9 @@ after another, not interleaved).
 
 def section(runs: list[tuple[str, dict, dict]]) -> str:
     """The whole Results section: intro, the ratios across the runs, then each run.
-    ``runs``: (label, result document, keyword arguments of :func:`results_markdown`)."""
+    ``runs``: (label, result document, keyword arguments of :func:`results_markdown`). Of the
+    results, the paper's scheme at dt = 5e-5 only (``--integrator``/``--dt`` time others too)."""
+    runs = [(lab, paper_scheme_doc(d), kw) for lab, d, kw in runs]
     return (INTRO + compare_markdown([(lab, d) for lab, d, _ in runs]) + "\n"
             + "".join(results_markdown(d, label=lab, **kw) for lab, d, kw in runs))
 

@@ -3,7 +3,10 @@ process (so ``ti.init``'s precision, the peak RSS and the compile times are its 
 prints one JSON line back, marked with ``MARK``.
 
     prepare  warm the template vehicles up (NumPy float64), count contacts over the window
-    taichi   Simulator.step(n) of the fused kernel at (fp, B): build, compile, repeats
+             (``fixed_A``: all on one ground amplitude, the heightmap comparison's state)
+    taichi   Simulator.step(n) of the fused kernel at (integrator, dt, fp, B) on a ground
+             ("expr", "expr_fixedA", "heightmap"): build, compile, repeats (the warm state is
+             the same whatever the scheme and time step)
     numpy    the NumPy reference (1 or more processes) at (fp, B): build, repeats
     plain    the B = 1 target: plain_ground, 100,000 steps as advance(250)
 """
@@ -19,8 +22,9 @@ import time
 
 import numpy as np
 
-from bench_workload import (ROOT, TOOLS, _peak_rss_mb, _reference, light_import, template_values,
-                            tiled_state, tiled_values, workload_scene)
+from bench_workload import (FIXED_A, N_TEMPLATES, ROOT, TOOLS, _peak_rss_mb, _prepare_key, _reference,
+                            extent_problem, light_import, template_values, tiled_state, tiled_values,
+                            workload_scene, write_heightmaps)
 
 MARK = "@@BENCH@@ "
 BENCH = TOOLS / "bench.py"
@@ -36,6 +40,27 @@ def _plan(per_step: float, target: float, window: int) -> tuple[int, int]:
     n = int(max(1, min(window, math.ceil(target / max(per_step, 1e-12)))))
     launches = int(max(1, math.ceil(target / max(n * per_step, 1e-12))))
     return n, launches
+
+
+def _predict_rss_mb(done: list, B: int, fp: int) -> float:
+    """Peak RSS at B from the points measured so far: the last one plus a per-vehicle slope,
+    from the last two points if they are far enough apart, else a generous 100 kB a vehicle
+    in float64 (the reference's temporaries are ~40 kB), half in float32."""
+    (b1, r1) = done[-1]
+    slope = (100.0 if fp == 64 else 50.0) / 1024.0          # MB per vehicle
+    if len(done) >= 2:
+        b0, r0 = done[-2]
+        if b1 >= 4 * b0 and r1 > r0:
+            slope = max(slope / 4, (r1 - r0) / (b1 - b0))
+    return r1 + slope * (B - b1)
+
+
+def _available_mb() -> float | None:
+    try:
+        import psutil
+        return psutil.virtual_memory().available / 2**20
+    except Exception:
+        return None
 
 
 def _field_bytes(obj) -> int:
@@ -66,9 +91,16 @@ def worker_prepare(spec: dict) -> dict:
     ref_mod = _reference()
     scene = workload_scene(load_scene, 64)
     k = spec["templates"]
-    batch = build_batch(scene, k, template_values(k))
+    batch = build_batch(scene, k, template_values(k, spec.get("fixed_A")))
     ref = ref_mod.NumpyReference(scene, batch, dtype=np.float64, track_contacts=True)
+    lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+
+    def span():                 # the points' extent in x, y (a heightmap must cover it)
+        p = ref.points()[..., :2].reshape(-1, 2)
+        lo[:], hi[:] = np.minimum(lo, p.min(axis=0)), np.maximum(hi, p.max(axis=0))
+    span()
     ref.step(spec["warmup"])
+    span()
     st = ref.body_state()
     np.savez(spec["state_file"], **{key: st[key] for key in ("x", "v", "L", "R")})
     speed_start = float(ref.body_speed().mean())
@@ -78,6 +110,7 @@ def worker_prepare(spec: dict) -> dict:
     for _ in range(spec["window"] // every):
         ref.step(every)
         speed.append(ref.body_speed().mean())
+        span()
     c = ref.contact_stats()
     n_rim4 = 4 * ref.n_rim
     return {"rim_contact_fraction": c["rim_fraction"], "body_contact_fraction": c["body_fraction"],
@@ -86,7 +119,8 @@ def worker_prepare(spec: dict) -> dict:
             "mean_body_speed": float(np.mean(speed)), "speed_start": speed_start,
             "diverged": int(ref.status.sum()), "n_rim": int(ref.n_rim), "warmup_steps": spec["warmup"],
             "window_steps": spec["window"], "templates": k, "counted_steps": c["steps"],
-            "warmed_up_with": "numpy_reference float64"}
+            "warmed_up_with": "numpy_reference float64", "fixed_A": spec.get("fixed_A"),
+            "extent": [float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])]}
 
 
 def worker_taichi(spec: dict) -> dict:
@@ -99,16 +133,18 @@ def worker_taichi(spec: dict) -> dict:
     t = time.perf_counter()
     tv.init(fp=fp, offline_cache_file_path=spec["cache"], fast_math=bool(spec.get("fast_math")))
     t_init = time.perf_counter() - t
-    scene = workload_scene(tv.load_scene, fp)
+    ground = spec.get("ground", "expr")
+    scene = workload_scene(tv.load_scene, fp, integrator=spec.get("integrator"), dt=spec.get("dt"),
+                           ground=spec.get("heightmap") if ground == "heightmap" else None)
     t = time.perf_counter()
-    sim = tv.Simulator(scene, n_vehicles=B, per_vehicle=tiled_values(B), lanes=spec.get("lanes"))
+    sim = tv.Simulator(scene, n_vehicles=B, per_vehicle=tiled_values(B, ground=ground), lanes=spec.get("lanes"))
     t_build = time.perf_counter() - t
     t = time.perf_counter()
     sim.compile()
     ti.sync()
     t_compile = time.perf_counter() - t
     out = {"import_s": t_import, "init_s": t_init, "build_s": t_build, "compile_s": t_compile,
-           "lanes": sim.lanes.L}
+           "lanes": sim.lanes.L, "integrator": sim.integrator, "dt": sim.dt}
     if spec.get("compile_only"):
         out["peak_rss_mb"] = _peak_rss_mb()
         return out
@@ -132,10 +168,17 @@ def worker_taichi(spec: dict) -> dict:
         el = sum(launch(n) for _ in range(launches))
         reps.append(B * n * launches / el)
     st = sim.body_state()
-    ref = _reference()
-    H = ref.ground_functions(scene.ground_expr, np.float64)[0]
     p = sim.points().astype(np.float64)
-    c = H(p[..., 0], p[..., 1], p[..., 2], sim.batch.ground_params[:, None, :]) < 0
+    terrain = sim.batch.terrain
+    if terrain is not None:         # heightmap: H = z - h(x, y) on each vehicle's terrain
+        c = p[..., 2] - terrain.evaluate(sim.batch.terrain_index[:, None], p[..., 0], p[..., 1])[0] < 0
+        out.update({"heightmap_shape": list(terrain.heightmaps[0].shape), "n_terrains": terrain.n_terrains,
+                    "terrain_index_used": sorted(set(int(i) for i in sim.batch.terrain_index)),
+                    "extent_end": [float(p[..., 0].min()), float(p[..., 0].max()),
+                                   float(p[..., 1].min()), float(p[..., 1].max())]})
+    else:
+        H = _reference().ground_functions(scene.ground_expr, np.float64)[0]
+        c = H(p[..., 0], p[..., 1], p[..., 2], sim.batch.ground_params[:, None, :]) < 0
     per_obj = {k: _field_bytes(getattr(sim, k)) for k in ("model", "state", "control")}
     out.update({"steps_per_launch": n, "launches_per_repeat": launches, "repeats": reps,
                 "rim_contact_end": float(c[:, :4 * sim.n_rim].mean()),
@@ -227,6 +270,81 @@ def worker_plain(spec: dict) -> dict:
             "repeats_s": times, "median_s": float(np.median(times)), "min_s": float(min(times)),
             "max_s": float(max(times)), "final_speed": v_end, "peak_rss_mb": _peak_rss_mb(),
             "lanes": sim.lanes.L, "fast_math": bool(spec.get("fast_math"))}
+
+
+def prepare_state(c, tmp, persistent, log, fixed_A=None) -> tuple:
+    """(warm state file, the prepare worker's result) -- from the persistent cache if there; the
+    file is None on failure. ``fixed_A``: every vehicle on that amplitude (its own cache entry)."""
+    from pathlib import Path
+    import shutil
+    prep = {"kind": "prepare", "templates": N_TEMPLATES, "warmup": c["warmup"], "window": c["window"],
+            **({"fixed_A": fixed_A} if fixed_A is not None else {})}
+    tag = "" if fixed_A is None else f"_A{fixed_A:g}"
+    state_file = str(Path(tmp) / f"warm_state{tag}.npz")
+    cached = None
+    if persistent is not None:
+        key = _prepare_key(prep)
+        cached = (persistent / f"warm_state_{key}.npz", persistent / f"warm_state_{key}.json")
+    if cached and cached[0].exists() and cached[1].exists():
+        state_file = str(cached[0])
+        w = json.loads(cached[1].read_text())
+        log(f"workload{tag}: warm state from {cached[0]}")
+    else:
+        log(f"preparing the workload ({N_TEMPLATES} vehicles" + (f", all at A = {fixed_A:g}" if tag else "")
+            + f", {c['warmup']} warm-up steps, {c['window']}-step window)")
+        w = run_worker({**prep, "state_file": state_file})
+        if "error" in w:
+            log(w["error"])
+            return None, w
+        if cached:
+            shutil.copyfile(state_file, cached[0])
+            cached[1].write_text(json.dumps(w))
+    log(f"  rim points in contact {100 * w['rim_contact_fraction']:.1f}%, wheels in contact "
+        f"{100 * w['wheels_in_contact']:.0f}%, vehicles with a rim contact "
+        f"{100 * w['vehicles_with_rim_contact']:.0f}%, mean body speed {w['mean_body_speed']:.2f} m/s")
+    return state_file, w
+
+
+def run_plain(doc, c, args, caches, log) -> None:
+    """The B = 1 target (``worker_plain``) in each precision, default and fast-math."""
+    doc["b1_target"] = []
+    for fp in (c["fp"][:1] if c["quick"] and args.fp is None else c["fp"]):
+        for variant in ("default", "fast_math"):
+            log(f"B = 1 target: plain_ground f{fp}, 100,000 steps, {variant}")
+            ti_c, gr_c = caches(f"plain-f{fp}-{variant}")
+            r = run_worker({"kind": "plain", "fp": fp, "cache": ti_c, "fast_math": variant == "fast_math",
+                            "repeats": max(3, c["repeats"])}, {"TAICHI_VEHICLE_CACHE": gr_c})
+            r["fp"] = fp
+            r["variant"] = variant
+            doc["b1_target"].append(r)
+
+
+def prepare_grounds(doc, c, tmp, persistent, log) -> dict | None:
+    """Each ground's warm state file (None on failure): expr's; for heightmap the fixed-A
+    expression's, shared by the heightmap points (the NumPy reference has no heightmaps), after
+    writing the heightmaps and checking that they cover the points."""
+    states = {}
+    if "expr" in c["grounds"]:
+        states["expr"], doc["workload"] = prepare_state(c, tmp, persistent, log)
+        if states["expr"] is None:
+            return None
+    if "heightmap" in c["grounds"]:
+        f, w = prepare_state(c, tmp, persistent, log, fixed_A=FIXED_A)
+        if f is None:
+            return None
+        states["expr_fixedA"] = states["heightmap"] = f
+        doc["workload_fixedA"] = w
+        doc.setdefault("workload", w)
+        hm = doc["heightmap"] = write_heightmaps(persistent or tmp, c["heightmap_shape"])
+        hm["warm_state"] = ("expr_fixedA's (NumPy reference, expression cosine at A = %g): the NumPy reference "
+                            "has no heightmaps; same ground up to the interpolation error" % FIXED_A)
+        log(f"heightmap ground: {len(hm['files'])} x {hm['shape'][0]}x{hm['shape'][1]} over "
+            f"{hm['size'][0]:g} x {hm['size'][1]:g} m, interpolation error <= {hm['max_interp_error_m']:.1e} m")
+        bad = extent_problem(w, hm)
+        if bad:
+            log(f"bench: --ground heightmap: {bad}")
+            return None
+    return states
 
 
 WORKERS = {"prepare": worker_prepare, "taichi": worker_taichi, "numpy": worker_numpy,

@@ -40,9 +40,9 @@ class HeightSampler:
                 p = ti.Matrix([[params[b, i]] for i in ti.static(range(n_params))])
                 q = prep(p)
                 for _ in range(iters):
-                    H, _gx, _gy, Hz = H_grad(x, y, z, q)
+                    H, _gx, _gy, Hz = H_grad(x, y, z, q, z * 0.0, z * 0.0, z * 0.0)
                     z = z - H / Hz
-                H, gx, gy, Hz = H_grad(x, y, z, q)
+                H, gx, gy, Hz = H_grad(x, y, z, q, z * 0.0, z * 0.0, z * 0.0)
                 gn = ti.sqrt(gx[0] * gx[0] + gy[0] * gy[0] + Hz[0] * Hz[0])
                 ok = ti.abs(H[0]) <= tol * (1.0 + ti.abs(z[0])) * ti.max(gn, 1.0)
                 out[b, j] = ti.select(ok, z[0], ti.math.nan)

@@ -82,8 +82,11 @@ class VehicleVectorEnv(VectorEnv):
             ``DISABLED`` (or their names).
         max_episode_steps: control steps after which an episode is truncated (default:
             the task's).
-        dt: physics time step, s (default 1e-3, stable for the tasks' vehicle).
-        substeps: physics steps per control step, all in one launch (default 20: 50 Hz).
+        dt: physics time step, s (default: the recommended one for the tasks' lightly damped
+            vehicle, ``taichi_vehicle.integrators.RECOMMENDED["undamped"]``; docs/ACCURACY.md).
+        substeps: physics steps per control step, all in one launch (default: 50 Hz control,
+            0.02 s / dt).
+        integrator: ``run.integrator`` (default: the recommended one, as for dt).
         fp: 32, 64 or None (see :func:`ensure_taichi`; default float32 when this env
             initialises Taichi).
         height_grid: (n, 2) offsets (x forward, y left, m) of the ground-height samples.
@@ -102,10 +105,16 @@ class VehicleVectorEnv(VectorEnv):
 
     def __init__(self, num_envs: int = 1, task="CrossCrest", render_mode: str | None = None,
                  autoreset_mode=AutoresetMode.NEXT_STEP, max_episode_steps: int | None = None,
-                 dt: float = 1e-3, substeps: int = 20, fp: int | None = None, height_grid=None,
+                 dt: float | None = None, substeps: int | None = None, fp: int | None = None, height_grid=None,
                  vehicle_ids=None, scene_overrides: dict | None = None, lanes: int | None = None,
-                 render_size=(480, 480), render_vehicles: int = 16):
+                 render_size=(480, 480), render_vehicles: int = 16, integrator: str | None = None):
         import taichi_vehicle as tv
+        from taichi_vehicle.integrators import RECOMMENDED
+
+        rec = RECOMMENDED["undamped"]
+        dt = rec["dt"] if dt is None else dt
+        substeps = max(1, int(round(0.02 / dt))) if substeps is None else substeps
+        self.integrator = rec["integrator"] if integrator is None else integrator
 
         self.task = get_task(task)
         self.num_envs = int(num_envs)
@@ -143,14 +152,15 @@ class VehicleVectorEnv(VectorEnv):
 
         # -- the simulator ---------------------------------------------------------------
         self.fp = ensure_taichi(fp)
-        overrides = {**self.task.scene_overrides(), "run.dt": self.dt,
+        overrides = {**self.task.scene_overrides(), "run.dt": self.dt, "run.integrator": self.integrator,
                      "run.precision": f"f{self.fp}", **(scene_overrides or {})}
         self.scene = tv.load_scene(self.task.scene, overrides)
         self.ground_keys = [f"ground.params.{p}" for p in self.scene.ground_expr.param_names]
         self.sim = tv.Simulator(self.scene, n_vehicles=B, lanes=lanes)
         self.sim.compile()
         from .heights import HeightSampler
-        self._heights = HeightSampler(self.scene, self.fp)
+        # (a heightmap ground: the NumPy sampler, which reads the batch's terrains)
+        self._heights = None if self.scene.ground_expr.uses_heightmap else HeightSampler(self.scene, self.fp)
 
         # -- per-vehicle bookkeeping -------------------------------------------------------
         self._rngs: list[np.random.Generator] | None = None
@@ -179,6 +189,9 @@ class VehicleVectorEnv(VectorEnv):
 
         raw = self._sim_observe()
         p, R = raw["position"], raw["R"]
+        if self._heights is None:
+            raw["heights"] = ground_heights(self.sim, self.height_grid, position=p, R=R)
+            return raw
         h = self._heights(p, R, self.sim.batch.ground_params, self.height_grid).astype(np.float64)
         # where the kernel's Newton iteration did not converge (in float32), NumPy's float64
         bad = np.isnan(h).any(axis=1) & np.isfinite(p).all(axis=1) & np.isfinite(R).all(axis=(1, 2))

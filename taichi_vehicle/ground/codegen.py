@@ -23,7 +23,7 @@ import math
 
 from .errors import GroundExpressionError, _short, _text
 from .parse import GroundExpr
-from .rules import _NP_FUNCS, _TI_FUNCS, COORDS, _sympy
+from .rules import _NP_FUNCS, _TI_FUNCS, COORDS, HEIGHTMAP, _sympy
 from .symbolic import _unique, hoist_parameters
 
 STMT_TERMS = 8
@@ -135,6 +135,7 @@ def _body(g: GroundExpr, backend: str, with_grad: bool, indent: str, exprs=None,
           q_names=None) -> list[str]:
     sp = _sympy()[0]
     names = {c: c for c in COORDS}
+    names.update(zip(HEIGHTMAP, ("hm", "hmx", "hmy")))
     for i, n in enumerate(g.param_names):
         names[n] = f"p[{i}]" if backend == "ti" else f"p[..., {i}]"
     for i, n in enumerate(q_names or []):
@@ -201,29 +202,42 @@ def taichi_source(g: GroundExpr, fast_trig: bool = False) -> str:
         *[f"    pr_{i} = row(p, {i})" for i in range(n_p)],
         *pp.lines,
         prep_ret, "", "",
-        "@ti.func", "def ground_H(x, y, z, q):", '    """H(x, y, z)."""',
+        f"USES_HEIGHTMAP = {g.uses_heightmap}", "", "",
+        "@ti.func", "def ground_H(x, y, z, q, hm):",
+        '    """H(x, y, z); hm: the terrain height heightmap(x, y) (unused without one)."""',
         *point_h, "", "",
-        "@ti.func", "def ground_H_grad(x, y, z, q):",
-        '    """H and its exact gradient (dH/dx, dH/dy, dH/dz)."""',
+        "@ti.func", "def ground_H_grad(x, y, z, q, hm, hmx, hmy):",
+        '    """H and its exact gradient (dH/dx, dH/dy, dH/dz); hm, hmx, hmy: the terrain '
+        'height and its gradient at (x, y)."""',
         *point_hg, "",
     ]
     return "\n".join(out)
 
 
-def numpy_function(g: GroundExpr):
-    """A NumPy function ``f(x, y, z, p) -> (H, Hx, Hy, Hz)``; ``p`` is (..., P)."""
+def numpy_function(g: GroundExpr, terrain=None):
+    """A NumPy function ``f(x, y, z, p) -> (H, Hx, Hy, Hz)``; ``p`` is (..., P). A ground
+    calling ``heightmap(x, y)`` needs ``terrain``, a :class:`taichi_vehicle.terrain.TerrainSet`:
+    then ``p`` has one more column, the terrain index (see :attr:`TerrainSet.index_column`)."""
     import numpy as np
 
-    lines = ["def ground_H_grad(x, y, z, p):", *_body(g, "np", True, "    ")]
+    lines = ["def ground_H_grad(x, y, z, p, hm, hmx, hmy):", *_body(g, "np", True, "    ")]
     ns = {"np": np}
     code = compile("\n".join(lines), f"<ground {g.key}>", "exec")
     exec(code, ns)  # the code is printed from a whitelisted SymPy tree, not user text
     fn = ns["ground_H_grad"]
+    uses = g.uses_heightmap
+    if uses and terrain is None:
+        raise GroundExpressionError(f"{g.where}: H calls heightmap(x, y) but no terrain was given")
+    P = len(g.param_names)
 
     def wrapped(x, y, z, p):
         x, y, z = (np.asarray(v, dtype=float) for v in (x, y, z))
         p = np.asarray(p, dtype=float)
         shape = np.broadcast_shapes(x.shape, y.shape, z.shape)
-        return tuple(np.broadcast_to(np.asarray(v, dtype=float) + 0.0 * x, shape) for v in fn(x, y, z, p))
+        hm = (terrain.evaluate(p[..., P], x, y) if uses else (0.0, 0.0, 0.0))
+        return tuple(np.broadcast_to(np.asarray(v, dtype=float) + 0.0 * x, shape)
+                     for v in fn(x, y, z, p, *hm))
 
+    if uses and g.pure_heightmap:       # the surface is z = h(x, y): what a mesh needs
+        wrapped.height = lambda x, y, p: terrain.evaluate(np.asarray(p, dtype=float)[..., P], x, y)[0]
     return wrapped

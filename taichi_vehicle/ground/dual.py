@@ -8,16 +8,21 @@ from .grammar import _N
 from .parse import GroundExpr
 
 
-def dual_function(g: GroundExpr):
+def dual_function(g: GroundExpr, terrain=None):
     """``f(x, y, z, p) -> (H, Hx, Hy, Hz)``, float64 arrays of the broadcast shape of x, y,
     z and ``p[..., 0]`` (``p`` is (..., P) in the order of ``g.param_names``): the values of
     :func:`numpy_function` (the gradient exactly) by forward differentiation (dual numbers)
-    of the parsed tree, without SymPy. Chains are evaluated left to right, as Python's
+    of the parsed tree, without SymPy. ``heightmap(x, y)`` needs ``terrain`` (a
+    :class:`taichi_vehicle.terrain.TerrainSet`; ``p`` then ends with the terrain index). Chains are evaluated left to right, as Python's
     left-nested operators would, so recursion is bounded by ``MAX_DEPTH`` whatever the
     expression's length (a walk of Python's ast of a 1,000-term sum overflows the stack)."""
     import numpy as np
 
     tree, names = g.tree, tuple(g.param_names)
+    uses = g.uses_heightmap
+    if uses and terrain is None:
+        from .errors import GroundExpressionError
+        raise GroundExpressionError(f"{g.where}: H calls heightmap(x, y) but no terrain was given")
 
     def f(x, y, z, p):
         x, y, z = (np.asarray(c, dtype=float) for c in (x, y, z))
@@ -28,6 +33,9 @@ def dual_function(g: GroundExpr):
                "z": (z, [None, None, one]), "pi": (np.pi, [None] * 3), "e": (np.e, [None] * 3)}
         for i, n in enumerate(names):
             env[n] = (p[..., i], [None] * 3)
+        if uses:
+            h, hx, hy = terrain.evaluate(p[..., len(names)], x, y)
+            env["heightmap"] = (h, [hx, hy, None])
         with np.errstate(all="ignore"):
             v, d = _dual(tree, env, _dual_funcs())
         zero = np.zeros(shape)
@@ -101,6 +109,8 @@ def _dual(n: _N, env: dict, fn: dict):
             return v, [_scale(p, b * power(a, b - 1.0)) for p in da]
         return v, [_add(_scale(p, b * power(a, b - 1.0)), _scale(q, v * fn["log_"](a)))
                    for p, q in zip(da, db)]
+    if n.a == "heightmap":          # its arguments are x and y (checked by the parser)
+        return env["heightmap"]
     args = [_dual(c, env, fn) for c in n.kids]
     if n.a == "atan2":
         (a, da), (b, db) = args

@@ -201,6 +201,9 @@ class _Parser:
         n = FUNCTIONS[name.text]
         if len(args) != n:
             raise _Problem(f"{name.text} takes {n} argument(s):", name.start, end)
+        if name.text == "heightmap" and [(a.kind, a.a) for a in args] != [("name", "x"), ("name", "y")]:
+            raise _Problem("heightmap takes exactly the arguments (x, y) (move or scale the "
+                           "terrain with ground.origin and ground.size):", name.start, end)
         return self.node("call", name.text, args, name.start, end)
 
 

@@ -192,6 +192,17 @@ class GroundExpr:
         text = f"{_canonical(self.tree)}|{','.join(self.param_names)}"
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
+    @property
+    def uses_heightmap(self) -> bool:
+        """Whether H calls ``heightmap(x, y)`` (the scene's terrain)."""
+        return "heightmap(" in _canonical(self.tree)
+
+    @property
+    def pure_heightmap(self) -> bool:
+        """Whether H is exactly ``z - heightmap(x, y)``: then H > 0 wherever z is above the
+        terrain's highest point, which the kernel uses to skip the interpolation there."""
+        return _canonical(self.tree) == _canonical(_parse("z - heightmap(x, y)", ()))
+
     def _symbolic(self) -> dict:
         if not self._cache:
             try:

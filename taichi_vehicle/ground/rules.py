@@ -16,7 +16,12 @@ CONSTANTS = ("pi", "e")
 FUNCTIONS = {  # name: number of arguments
     "sin": 1, "cos": 1, "tan": 1, "asin": 1, "acos": 1, "atan": 1, "atan2": 2,
     "sinh": 1, "cosh": 1, "tanh": 1, "exp": 1, "log": 1, "sqrt": 1, "abs": 1,
+    "heightmap": 2,
 }
+#: ``heightmap(x, y)``: the scene's terrain height at (x, y) (C1 bicubic, taichi_vehicle.terrain);
+#: only with exactly the arguments x, y. In the symbolic form it is the symbol ``HEIGHTMAP[0]``,
+#: its partial derivatives the symbols ``HEIGHTMAP[1]`` and ``HEIGHTMAP[2]``.
+HEIGHTMAP = ("_hm", "_hm_x", "_hm_y")
 
 MAX_CHARS = 50_000
 MAX_NODES = 10_000

@@ -20,7 +20,7 @@ import math
 from .errors import _Problem, _text
 from .grammar import _N
 from .parse import GroundExpr, _parse
-from .rules import _TI_FUNCS, COORDS, _sympy
+from .rules import _TI_FUNCS, COORDS, HEIGHTMAP, _sympy
 
 
 _SYMBOLIC: dict = {}
@@ -34,12 +34,16 @@ def _symbolic_form(src: str, param_names: tuple) -> dict:
         return hit
     sp = _sympy()[0]
     tree = _parse(src, param_names)
-    syms = {n: sp.Symbol(n, real=True) for n in COORDS + param_names}
+    syms = {n: sp.Symbol(n, real=True) for n in COORDS + param_names + HEIGHTMAP}
     H = _to_sympy(tree, syms)
     bad = _defect(H)
     if bad:
         raise _locate(tree, syms, bad, lambda e: _defect(e))
     grad = tuple(_diff(H, syms[c]) for c in COORDS)
+    hm = syms[HEIGHTMAP[0]]
+    if hm in H.free_symbols:        # chain rule: d/dx H(x, y, z, h(x, y)) = H_x + H_h h_x
+        dh = _diff(H, hm)
+        grad = (grad[0] + dh * syms[HEIGHTMAP[1]], grad[1] + dh * syms[HEIGHTMAP[2]], grad[2])
     for c, d in zip(COORDS, grad):
         bad = _defect(d)
         if bad:
@@ -84,6 +88,8 @@ def _to_sympy(n: _N, syms: dict, memo: dict | None = None):
                 e = sp.Mul(*[v if op == "*" else sp.Pow(v, -1) for op, v in zip(n.a, kids)])
         elif k == "pow":
             e = sp.Pow(*kids)
+        elif n.a == "heightmap":
+            e = syms[HEIGHTMAP[0]]
         else:
             e = funcs[n.a](*kids)
         _check_coefficients(e, n)

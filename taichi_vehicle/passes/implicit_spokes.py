@@ -1,43 +1,35 @@
-"""Pass 5a (``run.integrator = "implicit_spokes"``): the spoke dashpots between each wheel and
-the body, implicit for the wheel (lane form).
+"""Pass 5a (``run.integrator = "implicit_spokes"``): the spoke dashpots implicit, the four
+wheels and the body solved together (lane form).
 
-For wheel w, spoke k joins rim point a_k (offset r_k from the wheel's centre, world frame) to
-axle point b_k on the body; n_k is the unit vector from a_k to b_k. Its dashpot puts
-lambda_k n_k on a_k (and the opposite on b_k) with lambda_k = D n_k . (u_b - u_a). With the
-wheel's generalised velocity q = (v, omega), u_a = v + omega x r_k, so n_k . u_a = j_k . q with
-j_k = (n_k, r_k x n_k), and the generalised dashpot force on the wheel has the Jacobian -C,
-C = D sum_k j_k j_k^T (6x6, symmetric positive semi-definite). The body's velocity is held as
-given for the wheel's solve. All forces are computed explicitly first (the explicit dashpot
-included): F = (F_w, T_w). Backward Euler in the dashpots, linearised (exact: they are linear
-in q at fixed geometry):
+The constant matrices come from :mod:`taichi_vehicle.spoke_matrices` (per vehicle and wheel,
+for the run's dt, in each wheel's axle frame: the body frame turned by the wheel's steering
+angle about z). Per step, with every force computed explicitly first (f_w, f_b):
 
-    (M + dt C) dq = dt F,      M = diag(m I3, I_world),
+1. per wheel, in its axle frame: y_w = A^-1 h f_w; the body's right-hand side gets
+   -T_w^T P h f_w and its matrix T_w^T G T_w (:func:`wheel_part`);
+2. the body: S dq_b = h f_b - sum ..., S = M_b + sum T_w^T G T_w, by an unrolled Cholesky
+   solve (:func:`solve6`);
+3. per wheel: dq_w = y_w - Q T_w dq_b, and the correction wrench W_w = M_w dq_w / h - f_w
+   (the implicit part of its spoke forces), turned back to the world (:func:`wheel_correction`).
 
-i.e. M dq = dt (F + Fc). Gravity accelerates the wheel and the body alike and changes no
-spoke's length rate, so the solve is done in the freely falling frame: F there excludes the
-wheel's weight (a free fall stays exact), while the wheel still integrates its full force. So
-M dq = dt (F - F_gravity + Fc) with the correction Fc = -C dq = sum_k mu_k j_k, mu_k = -D j_k . dq:
-a sum of central spoke forces mu_k n_k on the rim points. The wheel integrates F + Fc as
-usual (v += (F_w + Fc_v) dt/m, L += (T_w + Fc_w) dt: v += dq_v + g dt, L += I_world dq_w),
-and the body gets the opposite of every mu_k n_k at its axle point b_k. Since the pair acts
-along the line a_k b_k, their moment about any point cancels, so the body's correction is a
-force -Fc_v and, about the body's centre x_b, the torque -Fc_w - (x_w - x_b) x Fc_v: linear
-and angular momentum are conserved exactly (to round-off) whatever dq is.
+The wheel integrates f_w + W_w; the body gets the exact opposite of W_w about its own centre
+(:func:`~taichi_vehicle.passes.implicit_spokes.body_reaction`), so momentum and angular
+momentum are conserved to round-off whatever the matrices. T_w moves a body twist (v, w) in the
+body frame about its centre to the wheel centre c_w in the axle frame: (R^T (v + w x c_w),
+R^T w), R = Rz(steering angle); its transpose moves a wrench (F, T) back: (R F, R T + c_w x R F).
 
-The 6x6 solve is an unrolled Cholesky factorisation per lane; the symmetric matrices are
-kept as their 21 lower-triangle entries, row by row (index ``tri(i, j)``, i >= j).
+Matrices are lists of 36 lane expressions built at compile time (row-major); an entry that
+is the Python number 0 is skipped, so the sparse transforms cost only their non-zeros.
 """
 
 import taichi as ti
 
-from ..lanes import cross, dot, row, vec3
+from ..lanes import cross, row, vec3
 
-# The compile-time helpers below build lane expressions in Python; each intermediate is put
-# into a variable (what an assignment in a Taichi function does), else a subexpression used
-# many times would be flattened again at each use and the unrolled solve would blow up.
+# compile-time helpers build lane expressions; each intermediate goes into a variable
+# (what an assignment in a Taichi function does), else a subexpression used many times would be
+# flattened again at each use and the unrolled solve would blow up
 _var = ti.lang.impl.expr_init
-
-_PAIRS = tuple((i, j) for i in range(6) for j in range(i + 1))
 
 
 def tri(i, j):
@@ -45,37 +37,6 @@ def tri(i, j):
     if i < j:
         i, j = j, i
     return i * (i + 1) // 2 + j
-
-
-@ti.func
-def spoke_row(pa, p, rr):
-    """The Jacobian row j = (n, r x n) of the spoke from rim point ``p`` (offset ``rr`` from
-    the wheel's centre) to axle point ``pa``, as a (6, L) lane vector."""
-    d = pa - p
-    n = d * ti.Matrix.rows([1.0 / ti.sqrt(dot(d, d))] * 3)
-    t = cross(rr, n)
-    return ti.Matrix.rows([row(n, 0), row(n, 1), row(n, 2), row(t, 0), row(t, 1), row(t, 2)])
-
-
-@ti.func
-def outer_packed(j):
-    """j j^T as its 21 packed lower-triangle entries, (21, L)."""
-    return ti.Matrix.rows([row(j, a) * row(j, b) for a, b in ti.static(_PAIRS)])
-
-
-def _sym3_inverse(A):
-    """Inverse of a symmetric 3x3 lane matrix (list of 9 L-vectors, row-major), by its
-    adjugate; compile-time helper on lists of lane expressions."""
-    a, b, c, d, e, f = A[0], A[1], A[2], A[4], A[5], A[8]
-    c00 = d * f - e * e
-    c01 = c * e - b * f
-    c02 = b * e - c * d
-    c11 = a * f - c * c
-    c12 = b * c - a * e
-    c22 = a * d - b * b
-    c00, c01, c02, c11, c12, c22 = (_var(x) for x in (c00, c01, c02, c11, c12, c22))
-    inv = _var(1.0 / (a * c00 + b * c01 + c * c02))
-    return [c00 * inv, c01 * inv, c02 * inv, c01 * inv, c11 * inv, c12 * inv, c02 * inv, c12 * inv, c22 * inv]
 
 
 def _cholesky_solve(K, b):
@@ -107,38 +68,130 @@ def _cholesky_solve(K, b):
     return x
 
 
+
+
+def _rows(M, n):
+    return [_var(row(M, i)) for i in range(n)]
+
+
+def _mul(A, B, n=6):
+    """A B for n x n lists of entries (0 entries skipped)."""
+    out = []
+    for i in range(n):
+        for j in range(n):
+            s = 0
+            for k in range(n):
+                a, b = A[n * i + k], B[n * k + j]
+                if isinstance(a, (int, float)) and a == 0 or isinstance(b, (int, float)) and b == 0:
+                    continue
+                t = a * b if not (isinstance(a, (int, float)) and a == 1) else b
+                s = t if isinstance(s, (int, float)) and s == 0 else s + t
+            out.append(_var(s) if not isinstance(s, (int, float)) else s)
+    return out
+
+
+def _mv(A, v, n=6):
+    out = []
+    for i in range(n):
+        s = 0
+        for k in range(n):
+            if isinstance(A[n * i + k], (int, float)) and A[n * i + k] == 0:
+                continue
+            t = A[n * i + k] * v[k]
+            s = t if isinstance(s, (int, float)) and s == 0 else s + t
+        out.append(_var(s) if not isinstance(s, (int, float)) else s)
+    return out
+
+
+def _lanes(entries, like):
+    """The entries as lane expressions (a Python number becomes ``like * 0 + number``)."""
+    return [e if not isinstance(e, (int, float)) else like * 0.0 + e for e in entries]
+
+
+def _transpose(A, n=6):
+    return [A[n * j + i] for i in range(n) for j in range(n)]
+
+
+def _T(c, s, cw):
+    """T (6x6): body twist about the centre, body frame -> twist at cw in the axle frame."""
+    Rt = [c, s, 0, -s, c, 0, 0, 0, 1]                 # Rz^T
+    cx = [0, -cw[2], cw[1], cw[2], 0, -cw[0], -cw[1], cw[0], 0]   # [cw]x
+    # R^T (v + w x cw) = R^T v - R^T [cw]x w
+    Rcx = _mul(Rt, cx, 3)
+    T = [0] * 36
+    for i in range(3):
+        for j in range(3):
+            T[6 * i + j] = Rt[3 * i + j]
+            e = Rcx[3 * i + j]
+            T[6 * i + 3 + j] = -e if not (isinstance(e, (int, float)) and e == 0) else 0
+            T[6 * (3 + i) + 3 + j] = Rt[3 * i + j]
+    return T
+
+
+def wheel_part_py(Ainv, P, G, c, s, cw, f):
+    """y = A^-1 f, the body's right-hand-side term -T^T P f and matrix term T^T G T (``f``:
+    h times the wheel's wrench in its axle frame, 6 entries)."""
+    T = _T(c, s, cw)
+    Tt = _transpose(T)
+    y = _mv(Ainv, f)
+    rhs = _mv(Tt, _mv(P, f))
+    K = _mul(Tt, _mul(G, T))
+    return y, [-e for e in rhs], K, T
+
+
 @ti.func
-def implicit_spoke_correction(Cj, D, mass, Rw, inv_I0, F, T, dt):
-    """The correction (Fc, Tc) to wheel force ``F`` and torque ``T`` that makes its spoke
-    dashpots implicit: ``Cj`` = sum_k j_k j_k^T (packed, (21, L)), ``D`` the dashpot constant,
-    ``mass`` the wheel's mass, ``Rw`` its orientation and ``inv_I0`` its body-frame inverse
-    inertia (lane 3x3). Solves (M + dt D Cj) dq = dt (F, T) and returns -D Cj dq split into a
-    force and a torque (about the wheel's centre)."""
-    # (called in static scope: a compile-time helper building lane expressions)
-    return ti.static(_correction(Cj, D, mass, Rw, inv_I0, F, T, dt))
+def wheel_part(Ainv, P, G, c, s, cw, f):
+    """(y, rhs, K) of :func:`wheel_part_py` as lane matrices (6, L), (6, L), (36, L)."""
+    y, r, K = ti.static(_wheel_part(Ainv, P, G, c, s, cw, f))
+    return (ti.Matrix.rows([y[i] for i in ti.static(range(6))]), ti.Matrix.rows([r[i] for i in ti.static(range(6))]),
+            ti.Matrix.rows([K[i] for i in ti.static(range(36))]))
 
 
-def _correction(Cj, D, mass, Rw, inv_I0, F, T, dt):
-    I0 = [_var(e) for e in _sym3_inverse([_var(row(inv_I0, i)) for i in range(9)])]
-    R = [_var(row(Rw, i)) for i in range(9)]
-    # I_world = R I0 R^T
-    RI = [_var(sum(R[3 * i + k] * I0[3 * k + j] for k in range(3))) for i in range(3) for j in range(3)]
-    Iw = [_var(sum(RI[3 * i + k] * R[3 * j + k] for k in range(3))) for i in range(3) for j in range(3)]
-    c = [_var(row(Cj, e) * D) for e in range(21)]
-    hc = [ce * dt for ce in c]
-    K = []
-    for i, j in _PAIRS:
-        e = hc[tri(i, j)]
-        if i < 3 and j < 3:
-            if i == j:
-                e = e + mass
-        elif i >= 3 and j >= 3:
-            e = e + Iw[3 * (i - 3) + (j - 3)]
-        K.append(_var(e))
-    f = [row(F, 0), row(F, 1), row(F, 2), row(T, 0), row(T, 1), row(T, 2)]
-    dq = _cholesky_solve(K, [_var(fe * dt) for fe in f])
-    fc = [_var(-sum(c[tri(i, k)] * dq[k] for k in range(6))) for i in range(6)]
-    return vec3(fc[0], fc[1], fc[2]), vec3(fc[3], fc[4], fc[5])
+def _wheel_part(Ainv, P, G, c, s, cw, f):
+    y, rhs, K, _T_ = wheel_part_py(_rows(Ainv, 36), _rows(P, 36), _rows(G, 36), c, s,
+                                   [_var(row(cw, i)) for i in range(3)], _rows(f, 6))
+    like = row(f, 0)
+    return _lanes(y, like), _lanes(rhs, like), _lanes(K, like)
+
+
+@ti.func
+def solve6(S, b):
+    """x with S x = b, S (36, L) symmetric positive definite, b (6, L): unrolled Cholesky."""
+    x = ti.static(_solve6(S, b))
+    return ti.Matrix.rows([x[0], x[1], x[2], x[3], x[4], x[5]])
+
+
+def _solve6(S, b):
+    Sr = _rows(S, 36)
+    K = [Sr[6 * i + j] for i in range(6) for j in range(i + 1)]
+    assert len(K) == 21 and tri(5, 5) == 20
+    return _cholesky_solve(K, _rows(b, 6))
+
+
+@ti.func
+def wheel_correction(Q, c, s, cw, y, dqb):
+    """dq_w = y - Q T dq_b for the wheel (axle frame)."""
+    x = ti.static(_wheel_correction(Q, c, s, cw, y, dqb))
+    return ti.Matrix.rows([x[0], x[1], x[2], x[3], x[4], x[5]])
+
+
+def _wheel_correction(Q, c, s, cw, y, dqb):
+    T = _T(c, s, [_var(row(cw, i)) for i in range(3)])
+    t = _mv(T, _rows(dqb, 6))
+    q = _mv(_rows(Q, 36), t)
+    yr = _rows(y, 6)
+    return [_var(yr[i] - q[i]) for i in range(6)]     # (q[i] is never a bare number: Q is dense)
+
+
+@ti.func
+def rot_z(c, s, v):
+    """Rz v for the lane 3-vector v (Rz = [[c, -s, 0], [s, c, 0], [0, 0, 1]])."""
+    return vec3(c * row(v, 0) - s * row(v, 1), s * row(v, 0) + c * row(v, 1), row(v, 2))
+
+
+@ti.func
+def rot_zT(c, s, v):
+    return vec3(c * row(v, 0) + s * row(v, 1), -s * row(v, 0) + c * row(v, 1), row(v, 2))
 
 
 @ti.func

@@ -134,8 +134,12 @@ def render_dir(run_dir, vehicles=None, opts: Options | None = None, color_by: st
     topo = Topology.build(int(data.get("n_rim", (pts.shape[2] - 8) // 4)), data.get("springs"))
     gp = data.get("ground_params", np.zeros((B, 1)))
     dt = float(t[1] - t[0]) if len(t) > 1 else float(scene["run"]["frame_interval"])
+    terrain = None
+    if (run_dir / "terrain.npz").exists():        # a heightmap ground: its terrains, as run
+        from ..terrain import TerrainSet
+        terrain = TerrainSet.load(run_dir / "terrain.npz")
     fr = FrameRenderer(run_dir, scene, topo, gp, vehicles, pts[0], dt, opts, region=region,
-                       color_values=color_values(color_by, scene, gp), color_label=color_by)
+                       color_values=color_values(color_by, scene, gp), color_label=color_by, terrain=terrain)
     from tqdm import tqdm
 
     try:
@@ -184,7 +188,8 @@ class LiveRenderer:
         topo = Topology.build(sim.n_rim, sim.batch.springs())
         try:
             self.fr = FrameRenderer(out_dir, scene, topo, gp, vehicles, sim.points(), sim.steps_per_frame * sim.dt,
-                                    opts, color_values=cv, color_label=args.render_color_by)
+                                    opts, color_values=cv, color_label=args.render_color_by,
+                                    terrain=sim.batch.terrain)
         except RuntimeError as exc:      # GGUI forced where it cannot run, no video library
             raise SceneError(f"--render: {exc}") from None
         self.stats = None

@@ -69,8 +69,10 @@ class GroundMesh:
     solved; :meth:`cover` moves it (re-solving) when the drawn vehicles leave it."""
 
     def __init__(self, source: str, param_names, params, extent, max_vertices: int = 40000,
-                 margin: float = 10.0, line_step: float | None = None):
-        self.fn = numpy_function(parse_ground(source, tuple(param_names)))
+                 margin: float = 10.0, line_step: float | None = None, terrain=None):
+        # terrain: the batch's TerrainSet where H calls heightmap(x, y); params then end
+        # with the drawn vehicle's terrain index
+        self.fn = numpy_function(parse_ground(source, tuple(param_names)), terrain)
         self.params = np.asarray(params, dtype=float).reshape(-1)
         if self.params.size == 0:
             self.params = np.zeros(1)
@@ -128,7 +130,9 @@ class GroundMesh:
         xs = x0 + self.h * np.arange(self.nx)
         ys = y0 + self.h * np.arange(self.ny)
         X, Y = np.meshgrid(xs, ys)                      # (ny, nx): row j is y, column i is x
-        Z = surface_z(self.fn, self.params, X, Y, z_lo, z_hi).reshape(X.shape)
+        height = getattr(self.fn, "height", None)       # H = z - heightmap(x, y): z = h directly
+        Z = (height(X, Y, self.params) if height is not None
+             else surface_z(self.fn, self.params, X, Y, z_lo, z_hi).reshape(X.shape))
         valid = np.isfinite(Z)
         Zs = np.where(valid, Z, 0.0)
         with np.errstate(all="ignore"):
@@ -195,12 +199,13 @@ class GroundMesh:
 
 
 def ground_for(scene_dict: dict, params_row, lo, hi, max_vertices: int, margin: float = 10.0,
-               extra=(0.0, 0.0)) -> GroundMesh:
+               extra=(0.0, 0.0), terrain=None) -> GroundMesh:
     """A :class:`GroundMesh` for the scene's ground with one vehicle's parameters, sized to
     the box ``lo``..``hi`` plus ``margin`` on each side (plus ``extra`` room in x, y)."""
     g = scene_dict["ground"]
     lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
     extent = (hi[0] - lo[0] + 2 * margin + extra[0], hi[1] - lo[1] + 2 * margin + extra[1])
-    mesh = GroundMesh(g["H"], tuple(g.get("params", {})), params_row, extent, max_vertices, margin)
+    mesh = GroundMesh(g["H"], tuple(g.get("params", {})), params_row, extent, max_vertices, margin,
+                      terrain=terrain)
     mesh.cover(lo, hi)
     return mesh

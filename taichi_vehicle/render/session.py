@@ -97,7 +97,7 @@ class FrameRenderer:
 
     def __init__(self, out_dir, scene_dict: dict, topo: Topology, ground_params: np.ndarray,
                  vehicles, points0: np.ndarray, dt_frame: float, opts: Options, region=None,
-                 color_values=None, color_label: str | None = None, label: str = ""):
+                 color_values=None, color_label: str | None = None, label: str = "", terrain=None):
         self.out = Path(out_dir)
         self.opts = opts
         self.vehicles = np.asarray(vehicles, dtype=int)
@@ -125,7 +125,7 @@ class FrameRenderer:
         extra = (0.0, 0.0) if region is not None else (30.0, 10.0)
 
         def mesh_factory(backend):
-            return ground_for(scene_dict, gp[0], lo, hi, MAX_VERTICES[backend], extra=extra)
+            return ground_for(scene_dict, gp[0], lo, hi, MAX_VERTICES[backend], extra=extra, terrain=terrain)
 
         every = max(1, int(opts.every))
         self.fps = float(opts.fps) if opts.fps else min(60.0, 1.0 / (dt_frame * every))

@@ -64,6 +64,7 @@ class KeyInfo:
 def valid_keys(scene: Scene) -> list[str]:
     keys = [f"{s}.{k}" for s, sec in SCHEMA.items() for k in sec]
     keys += [f"ground.params.{p}" for p in scene.values["ground"]["params"]]
+    keys += [k for k in scene.per_vehicle_keys() if k.startswith("ground.terrain_params.")]
     return keys
 
 
@@ -86,7 +87,7 @@ def resolve_key(scene: Scene, name: str, where: str = "--vary") -> KeyInfo:
     if text in _REFUSED:
         raise SweepError(f"{where} {name}: cannot be varied ({_REFUSED[text]})")
     sec, _, key = text.partition(".")
-    if key.startswith("params."):
+    if key.startswith(("params.", "terrain_params.")):
         spec, per_vehicle = Key("float", 0.0), True
     else:
         spec = SCHEMA[sec][key]

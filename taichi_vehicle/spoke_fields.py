@@ -1,0 +1,43 @@
+"""Fields of the coupled implicit spoke dashpots (``run.integrator = "implicit_spokes"``):
+the constant matrices of :func:`taichi_vehicle.spoke_matrices.coupled_matrices` per vehicle
+(in lanes) and a per-step scratch of each wheel's explicit forces.
+
+Fields:
+  A_inv, P, G, Q: (B, 4, 36) per wheel, row-major 6x6, for the current dt
+  M_b: (B, 36) the body's mass matrix diag(m I, I_body) (body frame)
+  I_w: (B, 4, 9) each wheel's body-frame inertia tensor (its axle-frame one: spin-invariant)
+  aux: (B, 4, 22) scratch within a step: a wheel's explicit force, torque (world), y = A^-1 h f
+    its rotated orientation and its ground normal force
+"""
+
+import numpy as np
+import taichi as ti
+
+from .fields import Lanes
+from .spoke_matrices import coupled_matrices
+
+
+@ti.data_oriented
+class SpokeFields:
+    def __init__(self, batch, dt: float, dtype, lanes: Lanes):
+        self.lanes = lanes
+        F = lanes.field
+        self.A_inv, self.P, self.G, self.Q = (F(dtype, (4, 36)) for _ in range(4))
+        self.M_b = F(dtype, (36,))
+        self.I_w = F(dtype, (4, 9))
+        self.aux = F(dtype, (4, 22))
+        self.load(batch, dt)
+
+    def pairs(self, batch, dt: float) -> list:
+        m = coupled_matrices(batch, dt)
+        B = batch.n_vehicles
+        return [(self.A_inv, m["A_inv"].reshape(B, 4, 36)), (self.P, m["P"].reshape(B, 4, 36)),
+                (self.G, m["G"].reshape(B, 4, 36)), (self.Q, m["Q"].reshape(B, 4, 36)),
+                (self.M_b, m["M_b"].reshape(B, 36)),
+                (self.I_w, np.asarray(batch.group_inertia)[:, :4].reshape(B, 4, 9))]
+
+    def load(self, batch, dt: float) -> None:
+        self.lanes.put_many(self.pairs(batch, dt))
+
+    def load_rows(self, batch, dt: float, rows) -> None:
+        self.lanes.put_rows(self.pairs(batch, dt), rows)

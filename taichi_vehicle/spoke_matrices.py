@@ -1,0 +1,70 @@
+"""The constant matrices of the coupled implicit spoke dashpots (``run.integrator =
+"implicit_spokes"``), built in NumPy from the rest geometry, per vehicle and wheel.
+
+For wheel w, spoke k (rim point r_k, axle end e_s, both offsets from the wheel centre c_w
+in the wheel's axle frame, n = (e_s - r_k)/|e_s - r_k|) the rate of stretch is j'.q'_b - j.q_w
+with j = (n, r_k x n) on the wheel's twist q_w (about its centre) and j' = (n, e_s x n) on the
+body's twist q'_b at c_w, both in the axle frame. With D the dashpot constant:
+
+    C11 = D sum j j^T,   C12 = -D sum j j'^T,   C22 = D sum j' j'^T.
+
+For a ring of n_rim >= 3 equally spaced rim points these sums do not change as the wheel
+spins (every entry is quadratic in cos, sin of the rim angles), and the axle frame turns only
+with the steering, so in it they are constants. Backward Euler in the dashpots couples the
+wheels and the body (h = dt, M_w = diag(m_w I, I_w), forces f in the axle frame):
+
+    (M_w + h C11) dq_w + h C12 dq'_b = h f_w                              (each wheel)
+    (M_b + sum_w T_w^T h C22 T_w) dq_b + sum_w T_w^T h C21 dq_w = h f_b     (the body)
+
+where dq'_b = T_w dq_b moves the body's twist (body frame, about its centre) to c_w in the
+axle frame. Eliminating the wheels (A = M_w + h C11):
+
+    S dq_b = h f_b - sum_w T_w^T P h f_w,      S = M_b + sum_w T_w^T G T_w,
+    dq_w = A^-1 h f_w - Q T_w dq_b,
+
+with P = h C21 A^-1, G = h C22 - h^2 C21 A^-1 C12, Q = h A^-1 C12: what :func:`coupled_matrices`
+returns, per vehicle and wheel, for one dt. A rigid motion of the whole vehicle stretches no
+spoke, so gravity (the same acceleration for every group) passes through exactly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def spoke_blocks(rim_offset, axle_offset, kingpin, damping):
+    """(C11, C12, C22), each (B, 4, 6, 6), of every wheel at rest (axle frame = body frame)."""
+    B, _, n_rim, _ = rim_offset.shape
+    ends = axle_offset.reshape(B, 4, 2, 3) - kingpin[:, :, None, :]           # e_s
+    r = rim_offset[:, :, :, None, :]                                          # (B, 4, n, 1, 3)
+    e = ends[:, :, None, :, :]                                                # (B, 4, 1, 2, 3)
+    d = e - r
+    n = d / np.linalg.norm(d, axis=-1, keepdims=True)                         # (B, 4, n, 2, 3)
+    j = np.concatenate([n, np.cross(np.broadcast_to(r, n.shape), n)], axis=-1)
+    jp = np.concatenate([n, np.cross(np.broadcast_to(e, n.shape), n)], axis=-1)
+    D = np.asarray(damping, dtype=float)[:, None, None, None]
+    C11 = D * np.einsum("bwksi,bwksj->bwij", j, j)
+    C12 = -D * np.einsum("bwksi,bwksj->bwij", j, jp)
+    C22 = D * np.einsum("bwksi,bwksj->bwij", jp, jp)
+    return C11, C12, C22
+
+
+def coupled_matrices(batch, dt: float) -> dict:
+    """``{A_inv, P, G, Q}`` (B, 4, 6, 6) and the body's ``M_b`` (B, 6, 6) for time step ``dt``
+    (see the module docstring); zero damping gives A_inv = M_w^-1 and P = G = Q = 0."""
+    h = float(dt)
+    C11, C12, C22 = spoke_blocks(batch.rim_offset, batch.axle_offset, batch.kingpin, batch.spring_damping)
+    B = batch.n_vehicles
+    Mw = np.zeros((B, 4, 6, 6))
+    Mw[:, :, :3, :3] = batch.group_mass[:, :4, None, None] * np.eye(3)
+    Mw[:, :, 3:, 3:] = batch.group_inertia[:, :4]
+    A_inv = np.linalg.inv(Mw + h * C11)
+    C21 = np.swapaxes(C12, -1, -2)
+    P = h * C21 @ A_inv
+    G = h * C22 - h * h * C21 @ A_inv @ C12
+    G = 0.5 * (G + np.swapaxes(G, -1, -2))
+    Q = h * A_inv @ C12
+    Mb = np.zeros((B, 6, 6))
+    Mb[:, :3, :3] = batch.group_mass[:, 4, None, None] * np.eye(3)
+    Mb[:, 3:, 3:] = batch.group_inertia[:, 4]
+    return {"A_inv": A_inv, "P": P, "G": G, "Q": Q, "M_b": Mb}

@@ -1,0 +1,80 @@
+"""The wheels of one step with the spoke dashpots implicit (``run.integrator =
+"implicit_spokes"``): a part of :class:`~taichi_vehicle.step_kernel.StepKernel`, in lane form.
+
+Every wheel's forces are computed explicitly first (``_wheel_forces``) and kept in a scratch
+field; the coupled backward-Euler solve of :mod:`taichi_vehicle.passes.implicit_spokes`
+then gives each wheel the implicit part of its spoke forces and the body its exact opposite,
+and the wheels are integrated (``_integrate_wheel``)."""
+
+import taichi as ti
+
+from .lanes import bc, fast_cos, fast_sin, load_rows, matTvec, matvec, row, store_rows, vec3
+from .passes.apply_steering import wheel_angle
+from .passes.implicit_spokes import body_reaction, rot_z, rot_zT, solve6, wheel_correction, wheel_part
+
+
+@ti.data_oriented
+class CoupledWheels:
+    @ti.func
+    def _wheel_turn(self, pk, w, steer):
+        """cos and sin of wheel ``w``'s steering angle (1, 0 when it does not steer)."""
+        m = self.model
+        c, sn = steer * 0.0 + 1.0, steer * 0.0
+        if (steer != 0.0).any():
+            dw = wheel_angle(steer, m.kingpin[pk, w, 1], m.wheelbase[pk], m.ackermann[pk], m.wheel_steered[pk, w])
+            c, sn = ti.cos(dw), ti.sin(dw)
+            if ti.static(self.fast):
+                c, sn = fast_cos(dw), fast_sin(dw)
+        return c, sn
+
+    @ti.func
+    def _coupled_wheels(self, pk, q, dt, xb, vb, wb, Rb, alive, steer, throttle, brake, Fb, Tb, ok,
+                        deepest, vmax2):
+        m, s, sp = self.model, self.state, self.spokes
+        h = vmax2 * 0.0 + dt
+        S = load_rows(sp.M_b, (pk,), 36)
+        rhs = ti.Matrix.rows([h * 0.0] * 6)
+        for w in range(4):
+            Fw, Tw, Fs, Ts, dw, fn_sum, Rw = self._wheel_forces(pk, q, w, dt, xb, vb, wb, Rb, steer,
+                                                                 throttle, brake)
+            deepest = ti.max(deepest, dw)
+            Fb += Fs
+            Tb += Ts
+            c, sn = self._wheel_turn(pk, w, steer)
+            fa, ta = rot_zT(c, sn, matTvec(Rb, Fw)), rot_zT(c, sn, matTvec(Rb, Tw))
+            f = ti.Matrix.rows([row(fa, 0) * h, row(fa, 1) * h, row(fa, 2) * h,
+                                row(ta, 0) * h, row(ta, 1) * h, row(ta, 2) * h])
+            y, r, K = wheel_part(load_rows(sp.A_inv, (pk, w), 36), load_rows(sp.P, (pk, w), 36),
+                                 load_rows(sp.G, (pk, w), 36), c, sn, load_rows(m.kingpin, (pk, w), 3), f)
+            rhs += r
+            S += K
+            store_rows(sp.aux, (pk, w), ti.Matrix.rows([row(Fw, 0), row(Fw, 1), row(Fw, 2), row(Tw, 0),
+                                                         row(Tw, 1), row(Tw, 2), row(y, 0), row(y, 1),
+                                                         row(y, 2), row(y, 3), row(y, 4), row(y, 5),
+                                                         row(Rw, 0), row(Rw, 1), row(Rw, 2), row(Rw, 3),
+                                                         row(Rw, 4), row(Rw, 5), row(Rw, 6), row(Rw, 7),
+                                                         row(Rw, 8), fn_sum]))
+        # the body: its explicit force and torque (spokes' explicit part included), body frame
+        fb, tb = matTvec(Rb, Fb), matTvec(Rb, Tb)
+        rhs += ti.Matrix.rows([row(fb, 0) * h, row(fb, 1) * h, row(fb, 2) * h,
+                               row(tb, 0) * h, row(tb, 1) * h, row(tb, 2) * h])
+        dqb = solve6(S, rhs)
+        for w in range(4):
+            a = load_rows(sp.aux, (pk, w), 22)
+            Fw, Tw = vec3(row(a, 0), row(a, 1), row(a, 2)), vec3(row(a, 3), row(a, 4), row(a, 5))
+            y = ti.Matrix.rows([row(a, 6), row(a, 7), row(a, 8), row(a, 9), row(a, 10), row(a, 11)])
+            Rw = ti.Matrix.rows([row(a, 12 + i) for i in ti.static(range(9))])
+            c, sn = self._wheel_turn(pk, w, steer)
+            dqw = wheel_correction(load_rows(sp.Q, (pk, w), 36), c, sn, load_rows(m.kingpin, (pk, w), 3), y, dqb)
+            # the implicit part of the spoke forces: W = M_w dq_w / h - f_w (axle frame)
+            fa, ta = rot_zT(c, sn, matTvec(Rb, Fw)), rot_zT(c, sn, matTvec(Rb, Tw))
+            mw = 1.0 / m.inv_mass[pk, w]
+            Wf = vec3(row(dqw, 0), row(dqw, 1), row(dqw, 2)) * bc(mw / h) - fa
+            Wt = matvec(load_rows(sp.I_w, (pk, w), 9), vec3(row(dqw, 3), row(dqw, 4), row(dqw, 5))) * bc(1.0 / h) - ta
+            Fc, Tc = matvec(Rb, rot_z(c, sn, Wf)), matvec(Rb, rot_z(c, sn, Wt))
+            Fr, Tr = body_reaction(Fc, Tc, load_rows(s.x, (pk, w), 3), xb)
+            Fb += Fr
+            Tb += Tr
+            v2 = self._integrate_wheel(pk, w, dt, Fw + Fc, Tw + Tc, Rw, alive, row(a, 21))
+            ok = ok & (v2 < vmax2)
+        return Fb, Tb, ok, deepest
