@@ -25,7 +25,7 @@ from .passes.eval_controls import schedule_value
 from .passes.eval_ground_contacts import contact_force
 from .passes.eval_springs import spring_force
 from .passes.integrate import angular_velocity, integrate_group
-from .passes.sample_heightmap import sample_heightmap
+from .passes.sample_heightmap import sample_heightmap, tile_bound
 from .step_coupled import CoupledWheels
 from .passes.rotate_rigid_groups import orthonormalize, rotate_group
 
@@ -60,14 +60,19 @@ class StepKernel(CoupledWheels):
             # 3a. the terrain's height and gradient (skipped where every lane is above its
             # terrain's highest point, when H is exactly z - heightmap(x, y))
             tf = self.terrain
-            gi, gf = load_rows(tf.grid_i, (pk,), 3), load_rows(tf.grid_f, (pk,), 7)
+            gi, gf = load_rows(tf.grid_i, (pk,), 6), load_rows(tf.grid_f, (pk,), 7)
             if ti.static(self._pure_heightmap):
                 top = row(gf, 6)
                 hm = top
                 need = z < top
                 if need.any():
-                    h_, hx_, hy_ = sample_heightmap(tf.nodes, ti.static(self.lanes.L), gi, gf, x, y, need)
-                    hm, hmx, hmy = ti.select(need, h_, top), hx_, hy_
+                    # below the terrain's top: then below its tile's bound? (one load a lane)
+                    bound = tile_bound(tf.tiles, ti.static(self.lanes.L), gi, gf, x, y, need)
+                    hm = ti.min(bound, top)
+                    need = need & (z < bound)
+                    if need.any():
+                        h_, hx_, hy_ = sample_heightmap(tf.nodes, ti.static(self.lanes.L), gi, gf, x, y, need)
+                        hm, hmx, hmy = ti.select(need, h_, hm), hx_, hy_
             else:
                 hm, hmx, hmy = sample_heightmap(tf.nodes, ti.static(self.lanes.L), gi, gf, x, y, x == x)
         H = self._ground_H(x, y, z, q, hm)

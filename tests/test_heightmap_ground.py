@@ -415,3 +415,27 @@ def test_ground_mesh_heights_are_the_terrains(two_files):
     X, Y = m.xyz[..., 0], m.xyz[..., 1]
     assert m.valid.all()
     assert np.allclose(m.xyz[..., 2], b2.terrain.evaluate(0, X, Y)[0] + 0.1 * np.sin(3 * X), atol=1e-6)
+
+
+def test_tile_bounds_bound_the_interpolated_height():
+    """The kernel skips the interpolation for points above their tile's bound
+    (TerrainSet.tile_bounds): the bound must hold everywhere, off the grid too (clamped)."""
+    rng = np.random.default_rng(0)
+    hms = [Heightmap(rng.normal(size=(37, 29)) * 0.3, (5.0, 4.0), (-1.0, 2.0)),
+           Heightmap(np.cumsum(rng.normal(size=(50, 40)), 0) * 0.05, (10.0, 8.0), (0.0, 0.0)),
+           sample_function(lambda X, Y: 0.5 * np.cos(X) * np.sin(0.7 * Y), (20.0, 10.0), (-3.0, -5.0), (321, 161))]
+    ts = TerrainSet(hms)
+    for t, hm in enumerate(hms):
+        X, Y = np.meshgrid(np.linspace(hm.origin[0] - 1, hm.origin[0] + hm.size[0] + 1, 600),
+                           np.linspace(hm.origin[1] - 1, hm.origin[1] + hm.size[1] + 1, 500), indexing="ij")
+        h = ts.evaluate(np.full(X.shape, t), X, Y)[0]
+        off, ntx, nty = ts.tile_meta[t]
+        nx, ny = hm.shape
+        u = np.clip((X - hm.origin[0]) / hm.dx, 0, nx - 1)
+        v = np.clip((Y - hm.origin[1]) / hm.dy, 0, ny - 1)
+        a = np.minimum(np.floor(u / ts.TILE).astype(int), ntx - 1)
+        b = np.minimum(np.floor(v / ts.TILE).astype(int), nty - 1)
+        bound = ts.tiles[off + a * nty + b]
+        assert (h <= bound + 1e-12).all()
+        if t == 2:                     # a smooth terrain: the bound is tight (not vacuous)
+            assert (bound - h).mean() < 0.15 * (hm.hmax - hm.hmin)     # measured 0.087 of 1.0

@@ -61,3 +61,23 @@ def sample_heightmap(nodes: ti.template(), L: ti.template(), gi, gf, x, y, need)
     hx = ti.select((u >= 0.0) & (u <= nxm), ht * idx, 0.0)
     hy = ti.select((v >= 0.0) & (v <= nym), hs * idy, 0.0)
     return h, hx, hy
+
+
+@ti.func
+def tile_bound(tiles: ti.template(), L: ti.template(), gi, gf, x, y, need):
+    """The upper bound of the height over the tile of 8 x 8 cells holding (x, y) (clamped to
+    the grid, like the interpolation), for the lanes where ``need`` is true (others: +inf)."""
+    nx, ny = row(gi, 1), row(gi, 2)
+    toff, ntx, nty = row(gi, 3), row(gi, 4), row(gi, 5)
+    u = (x - row(gf, 0)) * row(gf, 2)
+    v = (y - row(gf, 1)) * row(gf, 3)
+    uc = ti.min(ti.max(u, 0.0), ti.cast(nx - 1, float))
+    vc = ti.min(ti.max(v, 0.0), ti.cast(ny - 1, float))
+    a = ti.min(ti.cast(ti.floor(uc * 0.125), ti.i32), ntx - 1)
+    b = ti.min(ti.cast(ti.floor(vc * 0.125), ti.i32), nty - 1)
+    k = toff + a * nty + b
+    out = x * 0.0 + ti.math.inf
+    for lane in ti.static(range(L)):
+        if need[lane]:
+            out[lane] = tiles[k[lane]]
+    return out

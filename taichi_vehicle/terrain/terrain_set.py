@@ -19,9 +19,38 @@ class TerrainSet:
     """Heightmaps packed for one batch: ``data`` (N, 4) node data, ``meta`` (T, 8) rows
     ``[offset, nx, ny, x0, y0, dx, dy, hmax]``, ``heightmaps`` the T terrains."""
 
+    #: cells per side of a tile of :meth:`tile_bounds`
+    TILE = 8
+
     def __init__(self, heightmaps: list[Heightmap]):
         self.heightmaps = list(heightmaps)
         self.data, self.meta = pack_terrains(self.heightmaps)
+        self.tiles, self.tile_meta = self.tile_bounds()
+
+    def tile_bounds(self):
+        """An upper bound of the interpolated height over each tile of TILE x TILE cells of
+        every terrain: ``(tiles (M,), tile_meta (T, 3) [offset, ntx, nty])``, tile (a, b) of
+        terrain t at ``offset + a * nty + b``. In a cell the Hermite patch is at most its
+        corners' max h + (max |dx hx| + max |dy hy|) / 4 + max |dx dy hxy| / 16 (the value
+        weights are >= 0 and sum to 1; the slope weights' magnitudes sum to t (1 - t) <= 1/4),
+        so a point above its tile's bound is above the ground (the kernel skips it)."""
+        k = self.TILE
+        out, meta, off = [], [], 0
+        for hm, (o, nx, ny, _x0, _y0, dx, dy, _top) in zip(self.heightmaps, self.meta):
+            nx, ny, o = int(nx), int(ny), int(o)
+            d = self.data[o:o + nx * ny].reshape(nx, ny, 4)
+            node = d[..., 0], np.abs(dx * d[..., 1]), np.abs(dy * d[..., 2]), np.abs(dx * dy * d[..., 3])
+            # per cell: max over its 4 corners of each term
+            cell = [np.maximum.reduce([q[:-1, :-1], q[1:, :-1], q[:-1, 1:], q[1:, 1:]]) for q in node]
+            bound = cell[0] + 0.25 * (cell[1] + cell[2]) + cell[3] / 16.0      # (nx-1, ny-1)
+            ntx, nty = -(-(nx - 1) // k), -(-(ny - 1) // k)
+            pad = np.full((ntx * k, nty * k), -np.inf)
+            pad[:nx - 1, :ny - 1] = bound
+            tiles = pad.reshape(ntx, k, nty, k).max(axis=(1, 3))
+            out.append(tiles.ravel())
+            meta.append([off, ntx, nty])
+            off += ntx * nty
+        return np.concatenate(out), np.asarray(meta, dtype=np.int64)
 
     def save(self, path) -> None:
         """Every terrain's heights, extent and source in one .npz (a run folder's
