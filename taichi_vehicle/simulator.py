@@ -98,8 +98,10 @@ class Simulator(StepKernel):
         g = ground_module(scene.ground_expr, fast_trig=self.fast)
         self._ground_prep, self._ground_H, self._ground_H_grad = g.ground_prep, g.ground_H, g.ground_H_grad
         # (one vehicle per thread predicts the branch well: there it is faster, 0.10 against
-        # 0.13 s for the plain-ground scene)
-        self._branch_free = g.CHEAP_GRADIENT and self.lanes.L > 1
+        # 0.13 s for the plain-ground scene). Not for heightmaps: their H is cheap but getting
+        # h is not, and the contact of every point cost them 0.45 of the expression cosine's
+        # rate against 0.73 with the branch (docs/TERRAIN.md)
+        self._branch_free = g.CHEAP_GRADIENT and self.lanes.L > 1 and not g.USES_HEIGHTMAP
         # a ground calling heightmap(x, y): the batch's terrains in fields (terrain_field.py)
         self._heightmap = bool(g.USES_HEIGHTMAP)
         self._pure_heightmap = self._heightmap and scene.ground_expr.pure_heightmap

@@ -76,8 +76,7 @@ def tile_bound(tiles: ti.template(), L: ti.template(), gi, gf, x, y, need):
     a = ti.min(ti.cast(ti.floor(uc * 0.125), ti.i32), ntx - 1)
     b = ti.min(ti.cast(ti.floor(vc * 0.125), ti.i32), nty - 1)
     k = toff + a * nty + b
-    out = x * 0.0 + ti.math.inf
-    for lane in ti.static(range(L)):
-        if need[lane]:
-            out[lane] = tiles[k[lane]]
-    return out
+    out = x * 0.0
+    for lane in ti.static(range(L)):          # (every lane: the index is valid, clamped)
+        out[lane] = tiles[k[lane]]
+    return ti.select(need, out, ti.math.inf)
