@@ -6,8 +6,8 @@ Fields:
   A_inv, P, G, Q: (B, 4, 36) per wheel, row-major 6x6, for the current dt
   M_b: (B, 36) the body's mass matrix diag(m I, I_body) (body frame)
   I_w: (B, 4, 9) each wheel's body-frame inertia tensor (its axle-frame one: spin-invariant)
-  aux: (B, 4, 22) scratch within a step: a wheel's explicit force, torque (world), y = A^-1 h f
-    its rotated orientation and its ground normal force
+  aux: (B, 4, 24) scratch within a step: a wheel's explicit force, torque (world), y = A^-1 h f
+    its rotated orientation, its ground normal force and the cos and sin of its steering angle
 """
 
 import numpy as np
@@ -25,7 +25,7 @@ class SpokeFields:
         self.A_inv, self.P, self.G, self.Q = (F(dtype, (4, 36)) for _ in range(4))
         self.M_b = F(dtype, (36,))
         self.I_w = F(dtype, (4, 9))
-        self.aux = F(dtype, (4, 22))
+        self.aux = F(dtype, (4, 24))
         self.load(batch, dt)
 
     def pairs(self, batch, dt: float) -> list:

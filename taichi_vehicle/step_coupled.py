@@ -53,18 +53,18 @@ class CoupledWheels:
                                                          row(y, 2), row(y, 3), row(y, 4), row(y, 5),
                                                          row(Rw, 0), row(Rw, 1), row(Rw, 2), row(Rw, 3),
                                                          row(Rw, 4), row(Rw, 5), row(Rw, 6), row(Rw, 7),
-                                                         row(Rw, 8), fn_sum]))
+                                                         row(Rw, 8), fn_sum, c, sn]))
         # the body: its explicit force and torque (spokes' explicit part included), body frame
         fb, tb = matTvec(Rb, Fb), matTvec(Rb, Tb)
         rhs += ti.Matrix.rows([row(fb, 0) * h, row(fb, 1) * h, row(fb, 2) * h,
                                row(tb, 0) * h, row(tb, 1) * h, row(tb, 2) * h])
         dqb = solve6(S, rhs)
         for w in range(4):
-            a = load_rows(sp.aux, (pk, w), 22)
+            a = load_rows(sp.aux, (pk, w), 24)
             Fw, Tw = vec3(row(a, 0), row(a, 1), row(a, 2)), vec3(row(a, 3), row(a, 4), row(a, 5))
             y = ti.Matrix.rows([row(a, 6), row(a, 7), row(a, 8), row(a, 9), row(a, 10), row(a, 11)])
             Rw = ti.Matrix.rows([row(a, 12 + i) for i in ti.static(range(9))])
-            c, sn = self._wheel_turn(pk, w, steer)
+            c, sn = row(a, 22), row(a, 23)
             dqw = wheel_correction(load_rows(sp.Q, (pk, w), 36), c, sn, load_rows(m.kingpin, (pk, w), 3), y, dqb)
             # the implicit part of the spoke forces: W = M_w dq_w / h - f_w (axle frame)
             fa, ta = rot_zT(c, sn, matTvec(Rb, Fw)), rot_zT(c, sn, matTvec(Rb, Tw))
