@@ -57,8 +57,8 @@ class StepKernel(CoupledWheels):
         x, y, z = row(p, 0), row(p, 1), row(p, 2)
         hm, hmx, hmy = x * 0.0, x * 0.0, x * 0.0
         if ti.static(self._heightmap):
-            # 3a. the terrain's height and gradient (skipped where every lane is above its
-            # terrain's highest point, when H is exactly z - heightmap(x, y))
+            # 3a. the terrain's height and gradient; when H is exactly z - heightmap(x, y),
+            # read only in lanes below their terrain's top and their tile's height bound
             tf = self.terrain
             gi, gf = load_rows(tf.grid_i, (pk,), 6), load_rows(tf.grid_f, (pk,), 7)
             if ti.static(self._pure_heightmap):
