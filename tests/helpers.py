@@ -25,3 +25,27 @@ def energy(sim, gravity=True):
     e_spring = 0.5 * b.spring_stiffness * ((d - rest) ** 2).sum(1)
     pot = (M * st["x"][..., 2]).sum(1) * b.gravity if gravity else 0.0
     return kin + e_spring + pot
+
+
+def energy_history(sim, steps: int, chunks: int = 20) -> np.ndarray:
+    """Kinetic + spring energy (no gravity term) at the start and after each of ``chunks``
+    runs of ``steps`` steps."""
+    e = [energy(sim, gravity=False)[0]]
+    for _ in range(chunks):
+        sim.step(steps)
+        e.append(energy(sim, gravity=False)[0])
+    return np.array(e)
+
+
+def bicubic_polynomial(rng):
+    """A random sum of x^a y^b (a, b <= 3) and its gradient: (f, grad)."""
+    c = rng.normal(size=(4, 4))
+
+    def f(x, y):
+        return sum(c[a, b] * x**a * y**b for a in range(4) for b in range(4))
+
+    def grad(x, y):
+        gx = sum(a * c[a, b] * x**(a - 1) * y**b for a in range(1, 4) for b in range(4))
+        gy = sum(b * c[a, b] * x**a * y**(b - 1) for a in range(4) for b in range(1, 4))
+        return gx, gy
+    return f, grad

@@ -15,6 +15,8 @@ from taichi_vehicle.passes.sample_heightmap import sample_heightmap
 from taichi_vehicle.terrain import Heightmap, TerrainSet, sample_function
 from taichi_vehicle.terrain_field import TerrainField
 
+from helpers import bicubic_polynomial
+
 pytestmark = pytest.mark.usefixtures("f64")
 
 
@@ -92,15 +94,7 @@ def test_kernel_matches_numpy_reference_on_several_terrains():
 
 def test_kernel_reproduces_a_bicubic_polynomial():
     rng = np.random.default_rng(5)
-    c = rng.normal(size=(4, 4))
-
-    def f(x, y):
-        return sum(c[a, b] * x**a * y**b for a in range(4) for b in range(4))
-
-    def grad(x, y):
-        gx = sum(a * c[a, b] * x**(a - 1) * y**b for a in range(1, 4) for b in range(4))
-        gy = sum(b * c[a, b] * x**a * y**(b - 1) for a in range(4) for b in range(1, 4))
-        return gx, gy
+    f, grad = bicubic_polynomial(rng)
 
     hm = sample_function(f, (3.0, 1.7), (-1.2, 0.5), (13, 9), "bicubic")
     ts = TerrainSet([hm])

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 import taichi_vehicle as tv
-from helpers import energy, totals
+from helpers import energy_history, totals
 
 RECOMMENDED_DT = {"split_euler": 5e-4, "implicit_spokes": 2e-3}
 DAMPED_DT = {"split_euler": 2.5e-4, "implicit_spokes": 2e-3}      # scenes with spring_damping > 0
@@ -150,12 +150,7 @@ def _free_flight_split(damping, dt):
 
 
 def _energy_history(sim, seconds=1.0, chunks=20):
-    steps = int(round(seconds / sim.dt / chunks))
-    e = [energy(sim, gravity=False)[0]]
-    for _ in range(chunks):
-        sim.step(steps)
-        e.append(energy(sim, gravity=False)[0])
-    return np.array(e)
+    return energy_history(sim, int(round(seconds / sim.dt / chunks)), chunks)
 
 
 def test_split_euler_energy_bounded_without_damping_and_decreasing_with_it():

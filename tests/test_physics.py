@@ -5,7 +5,7 @@ import pytest
 
 import taichi_vehicle as tv
 from conftest import scene
-from helpers import energy, totals
+from helpers import energy_history, totals
 
 pytestmark = pytest.mark.usefixtures("f64")
 
@@ -46,12 +46,7 @@ def test_momentum_and_angular_momentum_conserved_in_free_flight():
 
 
 def _energy_history(damping, chunks=20, steps=1000):
-    sim = _free_flight(vehicle__spring_damping=damping)
-    e = [energy(sim, gravity=False)[0]]
-    for _ in range(chunks):
-        sim.step(steps)
-        e.append(energy(sim, gravity=False)[0])
-    return np.array(e)
+    return energy_history(_free_flight(vehicle__spring_damping=damping), steps, chunks)
 
 
 def test_energy_bounded_without_damping_and_decreasing_with_it():

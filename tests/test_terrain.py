@@ -13,21 +13,9 @@ from taichi_vehicle.terrain import cache as cache_mod
 from taichi_vehicle.terrain import procedural
 from taichi_vehicle.terrain.heightmap import fd_weights
 
+from helpers import bicubic_polynomial
+
 SIZE, ORIGIN, SHAPE = (3.0, 1.7), (-1.2, 0.5), (13, 9)   # dx = 0.25, dy = 0.2125
-
-
-def _bicubic(rng):
-    """A random sum of x^a y^b (a, b <= 3) with its gradient."""
-    c = rng.normal(size=(4, 4))
-
-    def f(x, y):
-        return sum(c[a, b] * x**a * y**b for a in range(4) for b in range(4))
-
-    def grad(x, y):
-        gx = sum(a * c[a, b] * x**(a - 1) * y**b for a in range(1, 4) for b in range(4))
-        gy = sum(b * c[a, b] * x**a * y**(b - 1) for a in range(4) for b in range(1, 4))
-        return gx, gy
-    return f, grad
 
 
 def _inside(rng, n=400):
@@ -51,7 +39,7 @@ def test_fd_weights():
 
 def test_bicubic_reproduced_exactly():
     rng = np.random.default_rng(0)
-    f, grad = _bicubic(rng)
+    f, grad = bicubic_polynomial(rng)
     hm = sample_function(f, SIZE, ORIGIN, SHAPE, "bicubic")
     assert hm.dx != hm.dy and hm.shape == SHAPE
     x, y = _inside(rng)
