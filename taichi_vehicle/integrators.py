@@ -15,12 +15,29 @@ accuracy and cost of each: docs/ACCURACY.md (``python tools/accuracy.py``).
   implicit (backward Euler), the four wheels and the body solved together with constant
   matrices precomputed for the run's dt (spoke_matrices.py, passes/implicit_spokes.py,
   step_coupled.py): stable beyond the explicit dashpot bound on damped scenes.
+- ``implicit_friction``: ``split_euler`` with the rims' Coulomb friction solved per wheel at the
+  velocity level (passes/solve_friction.py): the tangential impulse that brings the wheel's
+  contact point to rest at the end of the step, given every other force on the wheel in it,
+  if the friction cone allows it, else mu N opposing the predicted slip. The explicit
+  ``-mu N sign(slip)`` chatters about zero slip with an amplitude ~ mu N dt / m, the error that
+  dominated the paper scenes at large dt.
+- ``implicit_spokes_friction``: both, the friction solved after the coupled spoke solve with
+  the wheel's response through its implicit dashpots (the body held for the step), and the
+  dashpots by the theta method with theta = 0.6 (``spoke_theta``; spoke_matrices.py) instead of
+  backward Euler (theta = 1, implicit_spokes), whose first-order error dominated the driven
+  upward slope at large dt (2.9 % against 1.5 % at dt = 2e-3; theta = 0.5 rings on the downward
+  slope, docs/ACCURACY.md).
 """
 
-INTEGRATORS: dict[str, dict[str, bool]] = {
-    "semi_implicit_euler": {"split_rotation": False, "implicit_spokes": False},
-    "split_euler": {"split_rotation": True, "implicit_spokes": False},
-    "implicit_spokes": {"split_rotation": True, "implicit_spokes": True},
+_EXPLICIT = {"implicit_spokes": False, "spoke_theta": 1.0}
+INTEGRATORS: dict[str, dict] = {
+    "semi_implicit_euler": {"split_rotation": False, **_EXPLICIT, "implicit_friction": False},
+    "split_euler": {"split_rotation": True, **_EXPLICIT, "implicit_friction": False},
+    "implicit_spokes": {"split_rotation": True, "implicit_spokes": True, "spoke_theta": 1.0,
+                        "implicit_friction": False},
+    "implicit_friction": {"split_rotation": True, **_EXPLICIT, "implicit_friction": True},
+    "implicit_spokes_friction": {"split_rotation": True, "implicit_spokes": True, "spoke_theta": 0.6,
+                                 "implicit_friction": True},
 }
 DEFAULT_INTEGRATOR = "semi_implicit_euler"
 

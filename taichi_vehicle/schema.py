@@ -59,7 +59,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
                               "two halves around the forces (more accurate at larger run.dt, same "
                               "cost); implicit_spokes: split_euler with the spoke dashpots implicit, "
                               "wheels and body solved together (stable at any run.dt on damped "
-                              "scenes); see docs/ACCURACY.md"),
+                              "scenes); implicit_friction: split_euler with the rims' friction "
+                              "solved at the velocity level (stick or slip, no chatter); "
+                              "implicit_spokes_friction: both (the dashpots by the theta method, theta = 0.6); "
+                              "see docs/ACCURACY.md"),
         "max_speed": Key("float", 1000.0, **POS, per_vehicle=True,
                          doc="a vehicle faster than this (m/s), or non-finite, is marked diverged"),
         "max_penetration": Key("float", 0.05, **POS,

@@ -89,6 +89,7 @@ class Simulator(StepKernel):
         traits = INTEGRATORS[self.integrator]       # what the scheme changes (compile time)
         self._split_rotation = traits["split_rotation"]
         self._implicit_spokes = traits["implicit_spokes"]
+        self._implicit_friction = traits["implicit_friction"]
         self.lanes = Lanes(self.n_vehicles, lanes or default_lanes(self.n_vehicles, fp))
         # at least 16 blocks of 512 loop iterations (see _advance)
         self._spread = int(min(512, max(1, -(-16 * 512 // self.lanes.n_packs))))
@@ -111,7 +112,8 @@ class Simulator(StepKernel):
         self.steps_per_frame = scene.steps_per_frame
         self.step_count = 0
         # implicit spokes: the coupled solve's constant matrices for this dt (spoke_fields.py)
-        self.spokes = SpokeFields(self.batch, self.dt, fp, self.lanes) if self._implicit_spokes else None
+        self.spokes = (SpokeFields(self.batch, self.dt, fp, self.lanes, traits["spoke_theta"])
+                       if self._implicit_spokes else None)
         bytes_per_frame = self.lanes.n_packs * self.lanes.L * RECORD_COLUMNS * np.dtype(np.float64).itemsize
         self.max_chunk = int(max(1, min(4096, _RECORD_BYTES // bytes_per_frame)))
         C = self.max_chunk

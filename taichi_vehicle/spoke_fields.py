@@ -3,11 +3,13 @@ the constant matrices of :func:`taichi_vehicle.spoke_matrices.coupled_matrices` 
 (in lanes) and a per-step scratch of each wheel's explicit forces.
 
 Fields:
-  A_inv, P, G, Q: (B, 4, 36) per wheel, row-major 6x6, for the current dt
+  A_inv, P, G, Q: (B, 4, 36) per wheel, row-major 6x6, for the current dt and the scheme's theta
   M_b: (B, 36) the body's mass matrix diag(m I, I_body) (body frame)
   I_w: (B, 4, 9) each wheel's body-frame inertia tensor (its axle-frame one: spin-invariant)
   aux: (B, 4, 24) scratch within a step: a wheel's explicit force, torque (world), y = A^-1 h f
     its rotated orientation, its ground normal force and the cos and sin of its steering angle
+  contact: (B, 4, 6) scratch within a step (implicit friction): a wheel's sums over its rim
+    points in contact of fn n and fn r (passes/solve_friction.py)
 """
 
 import numpy as np
@@ -19,17 +21,19 @@ from .spoke_matrices import coupled_matrices
 
 @ti.data_oriented
 class SpokeFields:
-    def __init__(self, batch, dt: float, dtype, lanes: Lanes):
+    def __init__(self, batch, dt: float, dtype, lanes: Lanes, theta: float = 1.0):
         self.lanes = lanes
+        self.theta = float(theta)
         F = lanes.field
         self.A_inv, self.P, self.G, self.Q = (F(dtype, (4, 36)) for _ in range(4))
         self.M_b = F(dtype, (36,))
         self.I_w = F(dtype, (4, 9))
         self.aux = F(dtype, (4, 24))
+        self.contact = F(dtype, (4, 6))
         self.load(batch, dt)
 
     def pairs(self, batch, dt: float) -> list:
-        m = coupled_matrices(batch, dt)
+        m = coupled_matrices(batch, dt, self.theta)
         B = batch.n_vehicles
         return [(self.A_inv, m["A_inv"].reshape(B, 4, 36)), (self.P, m["P"].reshape(B, 4, 36)),
                 (self.G, m["G"].reshape(B, 4, 36)), (self.Q, m["Q"].reshape(B, 4, 36)),

@@ -25,6 +25,12 @@ axle frame. Eliminating the wheels (A = M_w + h C11):
 with P = h C21 A^-1, G = h C22 - h^2 C21 A^-1 C12, Q = h A^-1 C12: what :func:`coupled_matrices`
 returns, per vehicle and wheel, for one dt. A rigid motion of the whole vehicle stretches no
 spoke, so gravity (the same acceleration for every group) passes through exactly.
+
+The theta method: with the dashpot force taken at q + theta dq instead of the new velocity
+(f holds it at the step's start velocity q), M dq = h (f - theta C dq), the same equations
+with C scaled by theta: ``theta = 1`` is backward Euler (first order, L-stable),
+``theta = 1/2`` the trapezoidal rule (second order, A-stable: a mode far stiffer than 1/h
+flips sign each step with a factor near -1 instead of being damped out at once).
 """
 
 from __future__ import annotations
@@ -49,11 +55,13 @@ def spoke_blocks(rim_offset, axle_offset, kingpin, damping):
     return C11, C12, C22
 
 
-def coupled_matrices(batch, dt: float) -> dict:
+def coupled_matrices(batch, dt: float, theta: float = 1.0) -> dict:
     """``{A_inv, P, G, Q}`` (B, 4, 6, 6) and the body's ``M_b`` (B, 6, 6) for time step ``dt``
-    (see the module docstring); zero damping gives A_inv = M_w^-1 and P = G = Q = 0."""
+    and the theta method's ``theta`` (see the module docstring); zero damping gives
+    A_inv = M_w^-1 and P = G = Q = 0."""
     h = float(dt)
-    C11, C12, C22 = spoke_blocks(batch.rim_offset, batch.axle_offset, batch.kingpin, batch.spring_damping)
+    C11, C12, C22 = spoke_blocks(batch.rim_offset, batch.axle_offset, batch.kingpin,
+                                 float(theta) * np.asarray(batch.spring_damping, dtype=float))
     B = batch.n_vehicles
     Mw = np.zeros((B, 4, 6, 6))
     Mw[:, :, :3, :3] = batch.group_mass[:, :4, None, None] * np.eye(3)

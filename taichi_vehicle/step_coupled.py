@@ -11,6 +11,7 @@ import taichi as ti
 from .lanes import bc, fast_cos, fast_sin, load_rows, matTvec, matvec, row, store_rows, vec3
 from .passes.apply_steering import wheel_angle
 from .passes.implicit_spokes import body_reaction, rot_z, rot_zT, solve6, wheel_correction, wheel_part
+from .passes.solve_friction import held_wheel_friction
 
 
 @ti.data_oriented
@@ -35,8 +36,8 @@ class CoupledWheels:
         S = load_rows(sp.M_b, (pk,), 36)
         rhs = ti.Matrix.rows([h * 0.0] * 6)
         for w in range(4):
-            Fw, Tw, Fs, Ts, dw, fn_sum, Rw = self._wheel_forces(pk, q, w, dt, xb, vb, wb, Rb, steer,
-                                                                 throttle, brake)
+            Fw, Tw, Fs, Ts, dw, fn_sum, Rw, n_sum, r_sum = self._wheel_forces(pk, q, w, dt, xb, vb, wb, Rb,
+                                                                               steer, throttle, brake)
             deepest = ti.max(deepest, dw)
             Fb += Fs
             Tb += Ts
@@ -54,6 +55,9 @@ class CoupledWheels:
                                                          row(Rw, 0), row(Rw, 1), row(Rw, 2), row(Rw, 3),
                                                          row(Rw, 4), row(Rw, 5), row(Rw, 6), row(Rw, 7),
                                                          row(Rw, 8), fn_sum, c, sn]))
+            if ti.static(self._implicit_friction):
+                store_rows(sp.contact, (pk, w), ti.Matrix.rows([row(n_sum, 0), row(n_sum, 1), row(n_sum, 2),
+                                                                 row(r_sum, 0), row(r_sum, 1), row(r_sum, 2)]))
         # the body: its explicit force and torque (spokes' explicit part included), body frame
         fb, tb = matTvec(Rb, Fb), matTvec(Rb, Tb)
         rhs += ti.Matrix.rows([row(fb, 0) * h, row(fb, 1) * h, row(fb, 2) * h,
@@ -72,9 +76,25 @@ class CoupledWheels:
             Wf = vec3(row(dqw, 0), row(dqw, 1), row(dqw, 2)) * bc(mw / h) - fa
             Wt = matvec(load_rows(sp.I_w, (pk, w), 9), vec3(row(dqw, 3), row(dqw, 4), row(dqw, 5))) * bc(1.0 / h) - ta
             Fc, Tc = matvec(Rb, rot_z(c, sn, Wf)), matvec(Rb, rot_z(c, sn, Wt))
-            Fr, Tr = body_reaction(Fc, Tc, load_rows(s.x, (pk, w), 3), xb)
-            Fb += Fr
-            Tb += Tr
-            v2 = self._integrate_wheel(pk, w, dt, Fw + Fc, Tw + Tc, Rw, alive, row(a, 21))
+            v2 = vmax2 * 0.0
+            if ti.static(self._implicit_friction):
+                # 4c. the rims' friction, with the wheel's response through its dashpots: an
+                # extra force and torque on the wheel, whose spoke part the body takes
+                k = load_rows(sp.contact, (pk, w), 6)
+                axis = matvec(Rb, rot_z(c, sn, load_rows(m.axle_axis, (pk, w), 3)))
+                locked = brake * m.max_brake_torque[pk] * m.wheel_braked[pk, w] > 0.0
+                Fx, Tx, Fy, Ty = held_wheel_friction(
+                    vec3(row(k, 0), row(k, 1), row(k, 2)), vec3(row(k, 3), row(k, 4), row(k, 5)), row(a, 21),
+                    m.ground_friction[pk], h, load_rows(s.v, (pk, w), 3), load_rows(s.omega, (pk, w), 3), dqw,
+                    load_rows(sp.A_inv, (pk, w), 36), mw, load_rows(sp.I_w, (pk, w), 9), Rb, c, sn, axis, locked)
+                Fr, Tr = body_reaction(Fc + Fy, Tc + Ty, load_rows(s.x, (pk, w), 3), xb)
+                Fb += Fr
+                Tb += Tr
+                v2 = self._integrate_wheel(pk, w, dt, Fw + Fc + Fx, Tw + Tc + Tx, Rw, alive, row(a, 21))
+            else:
+                Fr, Tr = body_reaction(Fc, Tc, load_rows(s.x, (pk, w), 3), xb)
+                Fb += Fr
+                Tb += Tr
+                v2 = self._integrate_wheel(pk, w, dt, Fw + Fc, Tw + Tc, Rw, alive, row(a, 21))
             ok = ok & (v2 < vmax2)
         return Fb, Tb, ok, deepest

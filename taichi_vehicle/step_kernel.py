@@ -26,6 +26,7 @@ from .passes.eval_ground_contacts import contact_force
 from .passes.eval_springs import spring_force
 from .passes.integrate import angular_velocity, integrate_group
 from .passes.sample_heightmap import sample_heightmap, tile_bound
+from .passes.solve_friction import free_wheel_friction
 from .step_coupled import CoupledWheels
 from .passes.rotate_rigid_groups import orthonormalize, rotate_group
 
@@ -44,7 +45,7 @@ class StepKernel(CoupledWheels):
     # Everything below is lane form (taichi_vehicle.lanes): one thread steps a pack of
     # L vehicles; `pk` indexes packs; L-vectors, (3, L) 3-vectors, (9, L) matrices.
     @ti.func
-    def _ground_force(self, pk, q, p, u):
+    def _ground_force(self, pk, q, p, u, frictionless: ti.template()):
         """Ground force on points ``p`` moving with ``u``, its normal part's magnitude and the
         penetration depth (all zero in lanes above the ground); ``q`` holds the ground's
         parameter-only subexpressions of the pack.
@@ -53,7 +54,8 @@ class StepKernel(CoupledWheels):
         parabola, cone) and there are several lanes, the contact force is computed in every
         lane and masked, with no branch: the branch mispredicts often enough to cost more
         (plane: 2.1 against 2.9 M vehicle-steps/s). Otherwise it is computed only when some
-        lane is in contact."""
+        lane is in contact. ``frictionless``: the normal force only (the friction solved
+        per wheel by run.integrator's implicit friction)."""
         x, y, z = row(p, 0), row(p, 1), row(p, 2)
         hm, hmx, hmy = x * 0.0, x * 0.0, x * 0.0
         if ti.static(self._heightmap):
@@ -81,17 +83,20 @@ class StepKernel(CoupledWheels):
         depth = H * 0.0
         inside = H < 0.0
         if ti.static(self._branch_free):
-            f, fn, depth = self._contact(pk, q, x, y, z, u, inside, f, hm, hmx, hmy)
+            f, fn, depth = self._contact(pk, q, x, y, z, u, inside, f, hm, hmx, hmy, frictionless)
         else:
             if inside.any():
-                f, fn, depth = self._contact(pk, q, x, y, z, u, inside, f, hm, hmx, hmy)
+                f, fn, depth = self._contact(pk, q, x, y, z, u, inside, f, hm, hmx, hmy, frictionless)
         return f, fn, depth
 
     @ti.func
-    def _contact(self, pk, q, x, y, z, u, inside, f, hm, hmx, hmy):
+    def _contact(self, pk, q, x, y, z, u, inside, f, hm, hmx, hmy, frictionless: ti.template()):
         m = self.model
         H, gx, gy, gz = self._ground_H_grad(x, y, z, q, hm, hmx, hmy)
-        fc, fn, depth = contact_force(u, H, gx, gy, gz, m.ground_stiffness[pk], m.ground_friction[pk],
+        mu = m.ground_friction[pk]
+        if ti.static(frictionless):
+            mu = mu * 0.0
+        fc, fn, depth = contact_force(u, H, gx, gy, gz, m.ground_stiffness[pk], mu,
                                       m.ground_damping[pk], m.ground_friction_reg[pk])
         return select_rows(inside, fc, f), ti.select(inside, fn, 0.0), ti.select(inside, depth, 0.0)
 
@@ -122,8 +127,8 @@ class StepKernel(CoupledWheels):
         the body's COM) that its spokes put on the body, the squared speed of its centre and
         the deepest penetration of its rim points. The wheel's state and its ground normal
         force are updated in place in ``State`` (in lanes still alive)."""
-        Fw, Tw, Fs, Ts, deepest, fn_sum, Rw = self._wheel_forces(pk, q, w, dt, xb, vb, wb, Rb, steer,
-                                                                 throttle, brake)
+        Fw, Tw, Fs, Ts, deepest, fn_sum, Rw, _n, _r = self._wheel_forces(pk, q, w, dt, xb, vb, wb, Rb, steer,
+                                                                         throttle, brake)
         v2 = self._integrate_wheel(pk, w, dt, Fw, Tw, Rw, alive, fn_sum)
         return Fs, Ts, v2, deepest
 
@@ -132,7 +137,8 @@ class StepKernel(CoupledWheels):
         """Passes 1-4 for wheel ``w``: its force and torque (world, about its centre), the
         force and torque its spokes and motor put on the body (about the body's COM), the
         deepest penetration of its rim points, its ground normal force and its rotated
-        orientation (the first half of the rotation with run.integrator's split rotation)."""
+        orientation (the first half of the rotation with run.integrator's split rotation);
+        with implicit friction, the sums over its rim points in contact of fn n and fn r."""
         m, s, c = self.model, self.state, self.control
         fast = ti.static(self.fast)
         I = (pk, w)
@@ -155,16 +161,21 @@ class StepKernel(CoupledWheels):
         Fa1 = zero3(zero)
         fn_sum = zero
         deepest = zero
+        n_sum, r_sum = zero3(zero), zero3(zero)
         # 2.+3. spokes and ground on every rim point; the point's state is a temporary
+        # (implicit friction: the normal force only; the wheel's contact sums for 4c)
         for r in range(self.n_rim):
             rr = matvec(Rw, load_rows(m.rim_offset, (pk, w, r), 3))
             p = xw + rr
             u = vw + cross(ww, rr)
             f0 = spring_force(p, u, pa0, ua0, S, D, m.spring_rest[pk, w, r, 0])
             f1 = spring_force(p, u, pa1, ua1, S, D, m.spring_rest[pk, w, r, 1])
-            fg, fn, depth = self._ground_force(pk, q, p, u)
+            fg, fn, depth = self._ground_force(pk, q, p, u, ti.static(self._implicit_friction))
             fp = f0 + f1 + fg
             fn_sum += fn
+            if ti.static(self._implicit_friction):
+                n_sum += fg
+                r_sum += rr * bc(fn)
             deepest = ti.max(deepest, depth)
             Fw += fp
             Tw += cross(rr, fp)
@@ -176,17 +187,25 @@ class StepKernel(CoupledWheels):
         w_rel = dot(ww - wb, axis)
         tau = motor_torque(throttle, m.max_drive_torque[pk], m.wheel_driven[pk, w], w_rel,
                            m.max_wheel_speed[pk])
+        tw, tb = drive_torque(c.wheel_torque[pk, w], c.drive_mode[pk], axis)
         limit = brake * m.max_brake_torque[pk] * m.wheel_braked[pk, w]
+        if ti.static(self._implicit_friction and not self._implicit_spokes):
+            # 4c. the rims' friction, solved for the wheel given every other force of the step
+            # (before the brake, which then holds the wheel against it)
+            ff, tf = free_wheel_friction(n_sum, r_sum, fn_sum, m.ground_friction[pk], dt, vw,
+                                         load_rows(s.L, I, 3), Fw, Tw + tw + axis * bc(tau),
+                                         m.inv_mass[pk, w], Rw, inv_Iw, axis, limit > 0.0)
+            Fw += ff
+            Tw += tf
         if (limit > 0.0).any():
             aw = matTvec(Rw, axis)                    # the axle in the wheel's frame
             k_inv = dot(aw, matvec(inv_Iw, aw)) + dot(axb, matvec(load_rows(m.inv_inertia, (pk, BODY), 9), axb))
             dw_other = dot(axis, matvec(Rw, matvec(inv_Iw, matTvec(Rw, Tw)))) * dt
             tau += brake_torque(stopping_torque(w_rel, dw_other, 1.0 / k_inv, dt), tau, limit)
-        tw, tb = drive_torque(c.wheel_torque[pk, w], c.drive_mode[pk], axis)
         Tw += tw + axis * bc(tau)
         tb -= axis * bc(tau)
         Fs, Ts = Fa0 + Fa1, cross(a0, Fa0) + cross(a1, Fa1) + tb
-        return Fw, Tw, Fs, Ts, deepest, fn_sum, Rw
+        return Fw, Tw, Fs, Ts, deepest, fn_sum, Rw, n_sum, r_sum
 
     @ti.func
     def _integrate_wheel(self, pk, w, dt, Fw, Tw, Rw, alive, fn_sum):
@@ -266,7 +285,7 @@ class StepKernel(CoupledWheels):
                                 a0b, a1b, _ax = self._axle_geometry(pk, w, steer)
                                 for side in ti.static(range(2)):
                                     a = matvec(Rb_new, a0b if ti.static(side == 0) else a1b)
-                                    fa, _fn, depth = self._ground_force(pk, q, xb + a, vb + cross(wb, a))
+                                    fa, _fn, depth = self._ground_force(pk, q, xb + a, vb + cross(wb, a), False)
                                     deepest = ti.max(deepest, depth)
                                     Fb += fa
                                     Tb += cross(a, fa)

@@ -184,6 +184,13 @@ def _wheel_correction(Q, c, s, cw, y, dqb):
 
 
 @ti.func
+def apply6(M, g):
+    """M g for a row-major 6x6 lane matrix ``M`` (36, L) and a lane 6-vector ``g`` (6, L)."""
+    x = ti.static(_mv(_rows(M, 36), _rows(g, 6)))
+    return ti.Matrix.rows([x[0], x[1], x[2], x[3], x[4], x[5]])
+
+
+@ti.func
 def rot_z(c, s, v):
     """Rz v for the lane 3-vector v (Rz = [[c, -s, 0], [s, c, 0], [0, 0, 1]])."""
     return vec3(c * row(v, 0) - s * row(v, 1), s * row(v, 0) + c * row(v, 1), row(v, 2))
