@@ -1,7 +1,9 @@
 """The non-default integrators (``run.integrator``), each at its own recommended time step.
 
 ``RECOMMENDED_DT`` is the step each scheme is tested at: split_euler at 5e-4 (10 times the
-paper's 5e-5), implicit_spokes at 2e-3 (40 times). split_euler keeps the spoke dashpots
+paper's 5e-5), implicit_spokes, implicit_friction and implicit_spokes_friction at 2e-3 (40
+times; the implicit friction's own tests: tests/test_implicit_friction.py). split_euler and
+implicit_friction keep the spoke dashpots
 explicit, so on damped scenes (``vehicle.spring_damping`` > 0: the slopes, S = 200, D = 20,
 20 rim points) the explicit dashpot bound (about 3.5e-4, docs/ACCURACY.md) still holds: its
 damped-scene tests run at ``DAMPED_DT`` = 2.5e-4. The bound shrinks with more rim points
@@ -23,8 +25,10 @@ import pytest
 import taichi_vehicle as tv
 from helpers import energy_history, totals
 
-RECOMMENDED_DT = {"split_euler": 5e-4, "implicit_spokes": 2e-3}
-DAMPED_DT = {"split_euler": 2.5e-4, "implicit_spokes": 2e-3}      # scenes with spring_damping > 0
+RECOMMENDED_DT = {"split_euler": 5e-4, "implicit_spokes": 2e-3, "implicit_friction": 2e-3,
+                  "implicit_spokes_friction": 2e-3}
+DAMPED_DT = {"split_euler": 2.5e-4, "implicit_spokes": 2e-3,        # scenes with spring_damping > 0
+             "implicit_friction": 2.5e-4, "implicit_spokes_friction": 2e-3}
 DAMPED_DT_40_RIM = 1.25e-4                                           # split_euler, 40 rim points
 SCHEMES = tuple(RECOMMENDED_DT)
 PAPER_SCENES = {"plain_ground": False, "downward_slope": True, "upward_slope": True, "cosine_wave": False}
@@ -279,13 +283,14 @@ def test_too_large_dt_flagged_and_other_vehicles_untouched():
     np.testing.assert_array_equal(alone.body_state()["x"][0], st["x"][0])
 
 
-def test_split_euler_too_large_dt_flagged_and_frozen():
-    """split_euler at dt = 4e-3 on the damped slope, past the explicit dashpot bound: the
+@pytest.mark.parametrize("scheme", ["split_euler", "implicit_friction"])
+def test_explicit_spokes_too_large_dt_flagged_and_frozen(scheme):
+    """split_euler (and implicit_friction) at dt = 4e-3 on the damped slope, past the explicit dashpot bound: the
     damped vehicle (D = 20) diverges within a few steps, is flagged and frozen (its records
     NaN, its state no longer changing); its undamped neighbour (D = 0) in the same pack goes
     on, finite, exactly as alone."""
     damping = np.array([20.0, 0.0])
-    sc = tv.load_scene("downward_slope", {**SPLIT, "run.dt": 4e-3, "run.duration": 1.0})
+    sc = tv.load_scene("downward_slope", {"run.integrator": scheme, "run.dt": 4e-3, "run.duration": 1.0})
     sim = _sim(sc, n_vehicles=2, per_vehicle={"vehicle.spring_damping": damping}, lanes=2)
     rec = sim.run()
     st = sim.body_state()

@@ -31,7 +31,9 @@ Errors of a candidate against the reference, per start k, averaged over the K st
 A candidate is *within tolerance* on a scene when every vehicle stayed finite and its
 speed_error_window is at most 2 % (on a scene whose predictable window is under 5 % of the
 run, a parked car, the speed curve says nothing: every figure within 2 %, or within twice
-the reference's own relative standard deviation over its starts where that is larger);
+the reference's own relative standard deviation over its starts where that is larger; the
+parked car's creep, whose true value is 0 and whose reference value shrinks in proportion to
+the reference's dt, only has to be no larger than the reference's, ``ONE_SIDED``);
 ``recommended`` is the largest dt (and its integrator) within tolerance on every scene run, in
 float64, and at every smaller dt tested (``recommended_by_fp``: per precision;
 ``recommended_whole_run``: with the whole-run speed_error instead). Integrators
@@ -60,6 +62,11 @@ REF_FP = 64
 TOLERANCE = 0.02
 WINDOW_LIMIT = 0.01      # the predictable window ends where reference starts differ by 1 % of the mean speed
 MIN_WINDOW = 0.05        # a window shorter than this fraction of the run is no window: figures decide
+# Figures whose true value is 0, where the reference's own value is an artefact of its step:
+# the parked car's creep (5.3 mm in 5 s at the reference's dt = 5e-5, 2.6 mm at 2.5e-5, 1.0 mm at
+# 1e-5: proportional to dt, docs/ACCURACY.md). A candidate is within tolerance when its figure is
+# at most the reference's (plus the tolerance), holding at least as well; less is closer to 0.
+ONE_SIDED = {"creep"}
 PAPER = ["plain_ground", "downward_slope", "upward_slope", "cosine_wave"]
 MANOEUVRES = ["braking", "circle", "step_steer", "park_on_slope"]
 # every one divides the common frame interval of 0.02 s into a whole number of steps
@@ -364,8 +371,10 @@ def evaluate(index: list, raw: Path, K: int, scenes: list, durations: dict) -> t
                    for k, v in ri["figures"].items()}
             row["figure_tolerance"] = tol
             fe = row["figure_errors"]
+            # a figure whose true value is 0 (ONE_SIDED) only has to be no larger than the
+            # reference's own discretisation artefact
             row["within_tolerance"] = bool(finite and fe and all(
-                x is not None and abs(x) <= tol[k] for k, x in fe.items()))
+                x is not None and (x <= tol[k] if k in ONE_SIDED else abs(x) <= tol[k]) for k, x in fe.items()))
         row["within_2pct_whole_run"] = bool(finite and row["speed_error"] <= TOLERANCE)
         results.append(row)
     return results, ref_info
