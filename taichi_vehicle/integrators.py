@@ -45,8 +45,8 @@ DEFAULT_INTEGRATOR = "semi_implicit_euler"
 #: ``python tools/accuracy.py`` (docs/accuracy.json, ``recommended_by_class``; the rule and
 #: the errors behind it in docs/ACCURACY.md). ``--fast`` and ``recommended()`` use them.
 RECOMMENDED = {
-    "undamped": {"integrator": "split_euler", "dt": 2.5e-4},
-    "damped": {"integrator": "semi_implicit_euler", "dt": 5e-5},
+    "undamped": {"integrator": "implicit_friction", "dt": 2e-3},
+    "damped": {"integrator": "implicit_spokes_friction", "dt": 1e-3},
 }
 
 
@@ -55,7 +55,7 @@ def stiff_dashpots(scene, dt: float) -> bool:
     (N = 2 rim_points spokes per wheel, m_w the wheel's mass), where the explicit scheme nears
     its bound (measured: D = 20, 40 spokes, m_w = 0.1 kg diverges above dt = 3.5e-4, where
     the ratio is 2.8). The paper's slopes (D = 20) are stiff at 1e-4 already; the environments'
-    light D = 0.3 are not even at 1e-3 (0.12)."""
+    light D = 0.3 are not at the undamped class's 2e-3 (0.24)."""
     n = 2 * scene["vehicle.rim_points"]
     return dt * scene["vehicle.spring_damping"] * n / scene["vehicle.wheel_mass"] >= 0.5
 

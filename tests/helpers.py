@@ -1,4 +1,5 @@
-"""NumPy diagnostics for tests: totals of momentum, angular momentum and energy."""
+"""NumPy diagnostics for tests: totals of momentum, angular momentum and energy, the energy over
+time, a bicubic test polynomial, the acceleration up a slope."""
 
 import numpy as np
 
@@ -49,3 +50,13 @@ def bicubic_polynomial(rng):
         gy = sum(b * c[a, b] * x**a * y**(b - 1) for a in range(4) for b in range(1, 4))
         return gx, gy
     return f, grad
+
+
+def uphill_acceleration(arrays, angle_deg: float = 30.0) -> float:
+    """Vehicle 0's mean acceleration along an upward slope of ``angle_deg`` (rising towards +x)
+    from its displacement over the run: 2 (s_T - s_0 - v_0 T) / T^2 (records of ``as_arrays()``)."""
+    th = np.radians(angle_deg)
+    d = np.array([np.cos(th), 0.0, np.sin(th)])
+    T = arrays["t"][-1] - arrays["t"][0]
+    s = arrays["body_com"][:, 0] @ d
+    return float(2 * (s[-1] - s[0] - (arrays["body_vel"][0, 0] @ d) * T) / T**2)

@@ -76,3 +76,16 @@ def test_recommend_needs_every_smaller_step(accuracy):
     rows = [row(1e-4, True), row(2e-4, False), row(5e-4, True)]
     assert accuracy.recommend(rows, ["s"]) == {"integrator": "x", "dt": 1e-4}
     assert accuracy.recommend([row(1e-4, False)], ["s"]) is None
+
+
+def test_creep_only_has_to_be_no_larger_than_the_references(accuracy):
+    """The parked car's creep is one-sided (its true value is 0; the reference's 5 mm is its
+    chattering friction's): holding exactly (-100 %) passes, creeping 50 % more than the
+    reference does not; a two-sided figure fails either way."""
+    tol = {"creep": 0.36, "acceleration": 0.02}
+    assert accuracy.figures_within({"creep": -1.0}, tol)
+    assert accuracy.figures_within({"creep": 0.3}, tol)
+    assert not accuracy.figures_within({"creep": 0.5}, tol)
+    assert not accuracy.figures_within({"acceleration": -0.05}, tol)
+    assert not accuracy.figures_within({"acceleration": 0.05}, tol)
+    assert not accuracy.figures_within({}, tol)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import taichi_vehicle as tv
+from helpers import uphill_acceleration
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 from numpy_schemes import ImplicitFrictionReference  # noqa: E402
@@ -91,12 +92,8 @@ def test_uphill_acceleration_with_drive_torque():
     sim = tv.Simulator(sc)
     a = sim.run().as_arrays()
     assert np.all(sim.body_state()["status"] == 0)
-    th = np.radians(30)
-    d = np.array([np.cos(th), 0, np.sin(th)])
-    T = a["t"][-1] - a["t"][0]
-    x = a["body_com"][:, 0] @ d
-    a_meas = 2 * (x[-1] - x[0] - (a["body_vel"][0, 0] @ d) * T) / T**2
-    assert a_meas == pytest.approx((4 * 2.0 / 1.0 - 1.4 * 9.8 * np.sin(th)) / (1.4 + 4 * 0.1), rel=0.08)
+    expected = (4 * 2.0 / 1.0 - 1.4 * 9.8 * np.sin(np.radians(30))) / (1.4 + 4 * 0.1)
+    assert uphill_acceleration(a) == pytest.approx(expected, rel=0.08)
 
 
 def test_parked_car_holds_on_the_slope():

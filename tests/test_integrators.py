@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 import taichi_vehicle as tv
-from helpers import energy_history, totals
+from helpers import energy_history, totals, uphill_acceleration
 
 RECOMMENDED_DT = {"split_euler": 5e-4, "implicit_spokes": 2e-3, "implicit_friction": 2e-3,
                   "implicit_spokes_friction": 2e-3}
@@ -222,11 +222,7 @@ def test_split_euler_uphill_acceleration_with_drive_torque(rim_points, dt, rel):
     a = sim.run().as_arrays()
     assert np.all(sim.body_state()["status"] == 0)
     th = np.radians(30)
-    d = np.array([np.cos(th), 0, np.sin(th)])
-    T = a["t"][-1] - a["t"][0]
-    x = a["body_com"][:, 0] @ d
-    v0 = a["body_vel"][0, 0] @ d
-    a_meas = 2 * (x[-1] - x[0] - v0 * T) / T**2
+    a_meas = uphill_acceleration(a)
     tau, r, M, m, g = 2.0, 1.0, 1.4, 0.1, 9.8
     assert a_meas == pytest.approx((4 * tau / r - M * g * np.sin(th)) / (M + 4 * m), rel=rel)
 

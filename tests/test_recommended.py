@@ -54,7 +54,7 @@ def test_fast_flag_sets_scheme_and_step_and_set_still_wins(tmp_path, capsys):
     s = json.loads((tmp_path / "b" / "summary.json").read_text())
     assert s["scene"]["run"]["dt"] == pytest.approx(1e-4)
     assert s["scene"]["run"]["integrator"] == rec["integrator"]
-    # damped spokes: the class's own recommendation (the paper's scheme and step, today)
+    # damped spokes: the class's own recommendation
     rc = cli.main(["run", "downward_slope", "--fast", "--quiet", "--out", str(tmp_path / "c"),
                    "--set", "run.duration=0.05"])
     assert rc == 0 and "damped spokes" in capsys.readouterr().err

@@ -293,6 +293,14 @@ def _rel(x, ref):
     return None if x is None or ref is None or ref == 0 else (x - ref) / abs(ref)
 
 
+def figures_within(errors: dict, tol: dict) -> bool:
+    """Every figure's relative error within its tolerance: |e| <= tol, or for a figure whose
+    true value is 0 (``ONE_SIDED``: only the reference's own discretisation artefact makes it
+    non-zero) e <= tol, no larger than the reference's."""
+    return bool(errors) and all(e is not None and (e <= tol[k] if k in ONE_SIDED else abs(e) <= tol[k])
+                                for k, e in errors.items())
+
+
 def evaluate(index: list, raw: Path, K: int, scenes: list, durations: dict) -> tuple[list, dict]:
     """Rows of the results (one per scene and candidate) and, per scene, the reference's
     figures and predictable window."""
@@ -371,10 +379,7 @@ def evaluate(index: list, raw: Path, K: int, scenes: list, durations: dict) -> t
                    for k, v in ri["figures"].items()}
             row["figure_tolerance"] = tol
             fe = row["figure_errors"]
-            # a figure whose true value is 0 (ONE_SIDED) only has to be no larger than the
-            # reference's own discretisation artefact
-            row["within_tolerance"] = bool(finite and fe and all(
-                x is not None and (x <= tol[k] if k in ONE_SIDED else abs(x) <= tol[k]) for k, x in fe.items()))
+            row["within_tolerance"] = bool(finite and figures_within(fe, tol))
         row["within_2pct_whole_run"] = bool(finite and row["speed_error"] <= TOLERANCE)
         results.append(row)
     return results, ref_info
