@@ -28,6 +28,27 @@ DT = 2e-3              # both schemes' step on the paper scenes (40 times the pa
 @pytest.fixture(scope="module", autouse=True)
 def _init():
     tv.init(arch="cpu", fp=64)
+    yield
+    _SIMS.clear()
+
+
+# Simulators of one compiled kind (ground expression, rim points, integrator, batch size,
+# lanes) are reused, reloaded with the next scene (bit-identical to a fresh one): compiling the
+# fused kernel is most of this module's time.
+_SIMS: dict = {}
+
+
+def _sim(sc, n_vehicles=1, per_vehicle=None, lanes=None):
+    key = (sc["ground.H"], sc["vehicle.rim_points"], sc["run.integrator"], n_vehicles, lanes)
+    sim = _SIMS.get(key)
+    if sim is not None:
+        try:
+            sim.reload(per_vehicle=per_vehicle, scene=sc)
+            return sim
+        except tv.SceneError:
+            pass
+    sim = _SIMS[key] = tv.Simulator(sc, n_vehicles=n_vehicles, per_vehicle=per_vehicle, lanes=lanes)
+    return sim
 
 
 def _along(rec, direction):
@@ -42,7 +63,7 @@ def test_kernel_equals_numpy_reference(name, dt):
     1e-11). Unlike the explicit friction's sign, the solved friction does not amplify
     round-off once the wheels roll without slipping, so they stay together."""
     sc = tv.load_scene(name, {**FRICTION, "run.dt": dt})
-    sim = tv.Simulator(sc, n_vehicles=3, per_vehicle={"initial.wheel_spin": [3.0, 5.0, 6.0]})
+    sim = _sim(sc, n_vehicles=3, per_vehicle={"initial.wheel_spin": [3.0, 5.0, 6.0]}, lanes=2)
     ref = ImplicitFrictionReference(sc, sim.batch, dtype=np.float64)
     moved = 0.0
     for _ in range(10):
@@ -57,11 +78,11 @@ def test_kernel_equals_numpy_reference(name, dt):
 
 
 def test_spin_up_on_plain_ground_at_a_large_step():
-    """test_physics.py's spin-up (40 rim points, 3 s) at dt 2e-3 with implicit_friction:
-    v = 4 m r w0 / (M + 4 m) = 1.111 m/s within 5 % (measured -3.8 %; split_euler is tested
-    to the same 5 % at 5e-4)."""
-    sc = tv.load_scene("plain_ground", {**FRICTION, "run.dt": DT, "run.duration": 3.0, "vehicle.rim_points": 40})
-    sim = tv.Simulator(sc)
+    """test_physics.py's spin-up (3 s) at dt 2e-3 with implicit_friction: v = 4 m r w0 /
+    (M + 4 m) = 1.111 m/s within 5 % (measured -2.7 % with the paper's 20 rim points, -3.8 %
+    with 40; split_euler is tested to the same 5 % at 5e-4)."""
+    sc = tv.load_scene("plain_ground", {**FRICTION, "run.dt": DT, "run.duration": 3.0})
+    sim = _sim(sc, lanes=1)
     t, vx = _along(sim.run(), [1, 0, 0])
     assert np.all(sim.body_state()["status"] == 0)
     v_pred = 4 * 0.1 * 1.0 * 5.0 / (1.4 + 4 * 0.1)
@@ -75,7 +96,7 @@ def test_damped_slope_rolls_at_hoop_acceleration(rim_points, rel):
     explicit dashpot bound: test_physics.py's tolerances, 2 % with 40 rim points (measured
     -0.03 %), 7 % with 20 (measured -1.7 %)."""
     sc = tv.load_scene("downward_slope", {**COUPLED, "run.dt": DT, "run.duration": 2.5, "vehicle.rim_points": rim_points})
-    sim = tv.Simulator(sc)
+    sim = _sim(sc, lanes=1)
     th = np.radians(30)
     t, v = _along(sim.run(), [np.cos(th), 0, -np.sin(th)])
     assert np.all(sim.body_state()["status"] == 0)
@@ -89,7 +110,7 @@ def test_uphill_acceleration_with_drive_torque():
     a = (4 tau / r - M g sin(30)) / (M + 4 m) = 0.633 m/s^2 within test_physics.py's 8 %
     (measured -4.6 %; the default at 5e-5 -4.3 %)."""
     sc = tv.load_scene("upward_slope", {**COUPLED, "run.dt": DT, "vehicle.rim_points": 40})
-    sim = tv.Simulator(sc)
+    sim = _sim(sc, lanes=1)
     a = sim.run().as_arrays()
     assert np.all(sim.body_state()["status"] == 0)
     expected = (4 * 2.0 / 1.0 - 1.4 * 9.8 * np.sin(np.radians(30))) / (1.4 + 4 * 0.1)
@@ -102,13 +123,13 @@ def test_parked_car_holds_on_the_slope():
     at its own dt = 5e-5 creeps 5 mm (its chattering friction; the creep shrinks in proportion
     to its dt, docs/ACCURACY.md). With the brakes off the same car rolls away."""
     sc = tv.load_scene("park_on_slope", {**COUPLED, "run.dt": 1e-3})
-    sim = tv.Simulator(sc)
+    sim = _sim(sc, lanes=1)
     a = sim.run().as_arrays()
     assert np.all(sim.body_state()["status"] == 0)
     i = np.searchsorted(a["t"], 1.0)
     assert np.linalg.norm(a["body_com"][-1, 0] - a["body_com"][i, 0]) < 1e-4
-    free = tv.Simulator(tv.load_scene("park_on_slope", {**COUPLED, "run.dt": 1e-3, "run.duration": 2.0,
-                                                        "control.brake": 0.0}))
+    free = _sim(tv.load_scene("park_on_slope", {**COUPLED, "run.dt": 1e-3, "run.duration": 2.0,
+                                                "control.brake": 0.0}), lanes=1)
     b = free.run().as_arrays()
     assert np.linalg.norm(b["body_com"][-1, 0] - b["body_com"][0, 0]) > 1.0
 
@@ -120,7 +141,7 @@ def test_locked_wheels_slide_at_mu_g_and_stop():
     stays (body speed under 1e-3 m/s over the last half second; measured 7e-5)."""
     sc = tv.load_scene("braking", {**COUPLED, "run.dt": 1e-3, "run.duration": 1.5, "initial.velocity": [3.0, 0.0, 0.0],
                                    "control.throttle": 0.0, "control.brake": 1.0})
-    sim = tv.Simulator(sc)
+    sim = _sim(sc, lanes=1)
     a = sim.run().as_arrays()
     assert np.all(sim.body_state()["status"] == 0)
     t, v = a["t"], a["body_vel"][:, 0, 0]
@@ -132,16 +153,16 @@ def test_locked_wheels_slide_at_mu_g_and_stop():
 
 
 def test_braked_batch_vehicle_equals_it_alone():
-    """A braking vehicle (the friction's locked-wheel branch) in a pack with a different one
-    equals the same vehicle alone, bit for bit, with each scheme."""
+    """A braking vehicle (the friction's locked-wheel branch), vehicle 1 of 3 packed two to a
+    SIMD pack with a different one, equals the same vehicle alone, bit for bit, with each
+    scheme."""
     for extra in (FRICTION, COUPLED):
         dt = 2.5e-4 if extra is FRICTION else DT
         sc = tv.load_scene("braking", {**extra, "run.dt": dt, "run.duration": 0.3, "initial.velocity": [2.0, 0.0, 0.0],
                                        "control.throttle": 0.0, "control.brake": 1.0})
-        v0 = np.array([[2.0, 0.0, 0.0], [1.0, 0.5, 0.0]])
-        batch = tv.Simulator(sc, n_vehicles=2, per_vehicle={"initial.velocity": v0}, lanes=2)
-        rb = batch.run().as_arrays()
-        alone = tv.Simulator(sc, n_vehicles=1, per_vehicle={"initial.velocity": v0[1:]}, lanes=1)
-        ra = alone.run().as_arrays()
+        v0 = np.array([[2.0, 0.0, 0.0], [1.0, 0.5, 0.0], [0.0, 0.0, 0.0]])
+        rb = _sim(sc, n_vehicles=3, per_vehicle={"initial.velocity": v0}, lanes=2).run().as_arrays()
+        ra = _sim(sc, per_vehicle={"initial.velocity": v0[1:2]}, lanes=1).run().as_arrays()
         for k in ("body_com", "body_vel", "wheel_spin"):
             np.testing.assert_array_equal(rb[k][:, 1], ra[k][:, 0], err_msg=k)
+        assert not np.array_equal(rb["body_com"][:, 0], rb["body_com"][:, 1])
