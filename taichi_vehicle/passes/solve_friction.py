@@ -10,11 +10,12 @@ other force of the step applied, the contact point would move with ``ut`` along 
 The friction impulse j is the one that brings that to zero, ``K j = -ut`` in the tangent
 plane (K: the point's velocity change per unit impulse), if ``|j| <= mu N dt``; else the
 point slips and ``j = -mu N dt ut/|ut|``: full Coulomb friction opposing the predicted slip.
-A rolling wheel then sticks exactly, a parked car holds, a sliding one slides as before.
+A rolling wheel then sticks exactly, a parked car holds (at dt <= 1e-3 with the paper's
+damped spokes; at 2e-3 a braked car oscillates, docs/ACCURACY.md), a sliding one slides.
 
 The caller gives the velocity changes ``d1``, ``d2`` of the contact point per unit impulse
 along two tangents (for a free wheel M^-1; for a wheel held by implicit dashpots their
-backward-Euler response, passes/implicit_spokes.py) and applies ``a1 t1 + a2 t2``.
+theta-method response, passes/implicit_spokes.py) and applies ``a1 t1 + a2 t2``.
 """
 
 import taichi as ti
