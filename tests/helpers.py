@@ -1,5 +1,5 @@
 """NumPy diagnostics for tests: totals of momentum, angular momentum and energy, the energy over
-time, a bicubic test polynomial, the acceleration up a slope."""
+time, a bicubic test polynomial, the acceleration up a slope; a cache of compiled simulators."""
 
 import numpy as np
 
@@ -60,3 +60,30 @@ def uphill_acceleration(arrays, angle_deg: float = 30.0) -> float:
     T = arrays["t"][-1] - arrays["t"][0]
     s = arrays["body_com"][:, 0] @ d
     return float(2 * (s[-1] - s[0] - (arrays["body_vel"][0, 0] @ d) * T) / T**2)
+
+
+class SimCache:
+    """Simulators of one compiled kind (ground expression, rim points, integrator, batch size,
+    lanes), reused and reloaded with the next scene: ``Simulator.reload`` gives the same
+    results as a fresh one, bit for bit (tools/accuracy.py relies on it), and compiling the
+    fused kernel is most of a test module's time. ``clear()`` when the module's Taichi goes."""
+
+    def __init__(self):
+        self._sims = {}
+
+    def get(self, sc, n_vehicles=1, per_vehicle=None, lanes=None):
+        import taichi_vehicle as tv
+
+        key = (sc["ground.H"], sc["vehicle.rim_points"], sc["run.integrator"], n_vehicles, lanes)
+        sim = self._sims.get(key)
+        if sim is not None:
+            try:
+                sim.reload(per_vehicle=per_vehicle, scene=sc)
+                return sim
+            except tv.SceneError:
+                pass
+        sim = self._sims[key] = tv.Simulator(sc, n_vehicles=n_vehicles, per_vehicle=per_vehicle, lanes=lanes)
+        return sim
+
+    def clear(self):
+        self._sims.clear()

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import taichi_vehicle as tv
-from helpers import uphill_acceleration
+from helpers import SimCache, uphill_acceleration
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 from numpy_schemes import ImplicitFrictionReference  # noqa: E402
@@ -32,23 +32,9 @@ def _init():
     _SIMS.clear()
 
 
-# Simulators of one compiled kind (ground expression, rim points, integrator, batch size,
-# lanes) are reused, reloaded with the next scene (bit-identical to a fresh one): compiling the
-# fused kernel is most of this module's time.
-_SIMS: dict = {}
-
-
-def _sim(sc, n_vehicles=1, per_vehicle=None, lanes=None):
-    key = (sc["ground.H"], sc["vehicle.rim_points"], sc["run.integrator"], n_vehicles, lanes)
-    sim = _SIMS.get(key)
-    if sim is not None:
-        try:
-            sim.reload(per_vehicle=per_vehicle, scene=sc)
-            return sim
-        except tv.SceneError:
-            pass
-    sim = _SIMS[key] = tv.Simulator(sc, n_vehicles=n_vehicles, per_vehicle=per_vehicle, lanes=lanes)
-    return sim
+# Simulators of one compiled kind are reused (tests/helpers.py, SimCache).
+_SIMS = SimCache()
+_sim = _SIMS.get
 
 
 def _along(rec, direction):

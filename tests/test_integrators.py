@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 import taichi_vehicle as tv
-from helpers import energy_history, totals, uphill_acceleration
+from helpers import SimCache, energy_history, totals, uphill_acceleration
 
 RECOMMENDED_DT = {"split_euler": 5e-4, "implicit_spokes": 2e-3, "implicit_friction": 2e-3,
                   "implicit_spokes_friction": 2e-3}
@@ -45,25 +45,10 @@ def _init():
     _SIMS.clear()
 
 
-# Compiling the fused kernel is most of this module's time, so simulators of one compiled
-# kind (ground expression, rim points, integrator, batch size, lanes) are reused, reloaded
-# with the next scene: Simulator.reload gives the same results as a fresh one, bit for bit
-# (docs/ACCURACY.md; tools/accuracy.py relies on it). The bit-for-bit test of the default
-# scheme builds fresh ones.
-_SIMS: dict = {}
-
-
-def _sim(sc, n_vehicles=1, per_vehicle=None, lanes=None):
-    key = (sc["ground.H"], sc["vehicle.rim_points"], sc["run.integrator"], n_vehicles, lanes)
-    sim = _SIMS.get(key)
-    if sim is not None:
-        try:
-            sim.reload(per_vehicle=per_vehicle, scene=sc)
-            return sim
-        except tv.SceneError:
-            pass
-    sim = _SIMS[key] = tv.Simulator(sc, n_vehicles=n_vehicles, per_vehicle=per_vehicle, lanes=lanes)
-    return sim
+# Simulators of one compiled kind are reused, reloaded with the next scene (tests/helpers.py,
+# SimCache); the bit-for-bit test of the default scheme builds fresh ones.
+_SIMS = SimCache()
+_sim = _SIMS.get
 
 
 def _dt(scheme, damped):
