@@ -8,8 +8,8 @@ Fields:
   I_w: (B, 4, 9) each wheel's body-frame inertia tensor (its axle-frame one: spin-invariant)
   aux: (B, 4, 24) scratch within a step: a wheel's explicit force, torque (world), y = A^-1 h f
     its rotated orientation, its ground normal force and the cos and sin of its steering angle
-  contact: (B, 4, 6) scratch within a step (implicit friction): a wheel's sums over its rim
-    points in contact of fn n and fn r (passes/solve_friction.py)
+  contact: (B, 4, 7) scratch within a step (implicit friction): a wheel's sums over its rim
+    points in contact of fn n and fn r (passes/solve_friction.py) and its brake's axle torque
 """
 
 import numpy as np
@@ -29,7 +29,7 @@ class SpokeFields:
         self.M_b = F(dtype, (36,))
         self.I_w = F(dtype, (4, 9))
         self.aux = F(dtype, (4, 24))
-        self.contact = F(dtype, (4, 6))
+        self.contact = F(dtype, (4, 7))
         self.load(batch, dt)
 
     def pairs(self, batch, dt: float) -> list:

@@ -8,7 +8,7 @@ and the wheels are integrated (``_integrate_wheel``)."""
 
 import taichi as ti
 
-from .lanes import bc, fast_cos, fast_sin, load_rows, matTvec, matvec, row, store_rows, vec3
+from .lanes import bc, dot, fast_cos, fast_sin, load_rows, matTvec, matvec, row, select_rows, store_rows, vec3
 from .passes.apply_steering import wheel_angle
 from .passes.implicit_spokes import body_reaction, rot_z, rot_zT, solve6, wheel_correction, wheel_part
 from .passes.solve_friction import held_wheel_friction
@@ -36,8 +36,8 @@ class CoupledWheels:
         S = load_rows(sp.M_b, (pk,), 36)
         rhs = ti.Matrix.rows([h * 0.0] * 6)
         for w in range(4):
-            Fw, Tw, Fs, Ts, dw, fn_sum, Rw, n_sum, r_sum = self._wheel_forces(pk, q, w, dt, xb, vb, wb, Rb,
-                                                                               steer, throttle, brake)
+            Fw, Tw, Fs, Ts, dw, fn_sum, Rw, n_sum, r_sum, brk = self._wheel_forces(pk, q, w, dt, xb, vb, wb, Rb,
+                                                                                    steer, throttle, brake)
             deepest = ti.max(deepest, dw)
             Fb += Fs
             Tb += Ts
@@ -57,7 +57,7 @@ class CoupledWheels:
                                                          row(Rw, 8), fn_sum, c, sn]))
             if ti.static(self._implicit_friction):
                 store_rows(sp.contact, (pk, w), ti.Matrix.rows([row(n_sum, 0), row(n_sum, 1), row(n_sum, 2),
-                                                                 row(r_sum, 0), row(r_sum, 1), row(r_sum, 2)]))
+                                                                 row(r_sum, 0), row(r_sum, 1), row(r_sum, 2), brk]))
         # the body: its explicit force and torque (spokes' explicit part included), body frame
         fb, tb = matTvec(Rb, Fb), matTvec(Rb, Tb)
         rhs += ti.Matrix.rows([row(fb, 0) * h, row(fb, 1) * h, row(fb, 2) * h,
@@ -80,13 +80,9 @@ class CoupledWheels:
             if ti.static(self._implicit_friction):
                 # 4c. the rims' friction, with the wheel's response through its dashpots: an
                 # extra force and torque on the wheel, whose spoke part the body takes
-                k = load_rows(sp.contact, (pk, w), 6)
+                k = load_rows(sp.contact, (pk, w), 7)
                 axis = matvec(Rb, rot_z(c, sn, load_rows(m.axle_axis, (pk, w), 3)))
-                locked = brake * m.max_brake_torque[pk] * m.wheel_braked[pk, w] > 0.0
-                Fx, Tx, Fy, Ty = held_wheel_friction(
-                    vec3(row(k, 0), row(k, 1), row(k, 2)), vec3(row(k, 3), row(k, 4), row(k, 5)), row(a, 21),
-                    m.ground_friction[pk], h, load_rows(s.v, (pk, w), 3), load_rows(s.omega, (pk, w), 3), dqw,
-                    load_rows(sp.A_inv, (pk, w), 36), mw, load_rows(sp.I_w, (pk, w), 9), Rb, c, sn, axis, locked)
+                Fx, Tx, Fy, Ty = self._braked_friction(pk, w, k, row(a, 21), h, dqw, mw, Rb, c, sn, axis, brake)
                 Fr, Tr = body_reaction(Fc + Fy, Tc + Ty, load_rows(s.x, (pk, w), 3), xb)
                 Fb += Fr
                 Tb += Tr
@@ -98,3 +94,34 @@ class CoupledWheels:
                 v2 = self._integrate_wheel(pk, w, dt, Fw + Fc, Tw + Tc, Rw, alive, row(a, 21))
             ok = ok & (v2 < vmax2)
         return Fb, Tb, ok, deepest
+
+    @ti.func
+    def _braked_friction(self, pk, w, k, fn_sum, h, dqw, mw, Rb, c, sn, axis, brake):
+        """Pass 4c for wheel ``w`` after the coupled solve: the rims' friction (the wheel's
+        extra force and torque, and the part the body takes back; solve_friction.py) with
+        the brake. Where the brake holds the wheel (its axle torque ``row(k, 6)`` strictly
+        inside +-limit) the friction's torque about the ``axis`` goes through it to the body,
+        as long as the brake's total stays within its limit; where it does not, or the brake
+        slips already (a partial brake on a rolling wheel), the wheel turns freely under the
+        friction and the brake acts with its full torque, which the solve has already."""
+        m, s, sp = self.model, self.state, self.spokes
+        limit = brake * m.max_brake_torque[pk] * m.wheel_braked[pk, w]
+        brk = row(k, 6)
+        held = (limit > 0.0) & (ti.abs(brk) < limit)
+        n_sum, r_sum = vec3(row(k, 0), row(k, 1), row(k, 2)), vec3(row(k, 3), row(k, 4), row(k, 5))
+        vw, ww = load_rows(s.v, (pk, w), 3), load_rows(s.omega, (pk, w), 3)
+        Ainv, Iw, mu = load_rows(sp.A_inv, (pk, w), 36), load_rows(sp.I_w, (pk, w), 9), m.ground_friction[pk]
+        Fx, Tx, Fy, Ty = held_wheel_friction(n_sum, r_sum, fn_sum, mu, h, vw, ww, dqw, Ainv, mw, Iw, Rb, c, sn,
+                                             axis, held)
+        if held.any():
+            # the brake's total with the friction's axle torque (rc x f = Tx - Ty) on it
+            total = brk - dot(axis, Tx - Ty)
+            slips = held & (ti.abs(total) > limit)
+            if slips.any():
+                Fx2, Tx2, Fy2, Ty2 = held_wheel_friction(n_sum, r_sum, fn_sum, mu, h, vw, ww, dqw, Ainv, mw, Iw,
+                                                         Rb, c, sn, axis, held & ~slips)
+                # the slipping brake's full torque, opposing what it had to hold
+                extra = axis * bc(ti.select(slips, ti.select(total > 0.0, limit, -limit) - brk, 0.0))
+                Fx, Tx = select_rows(slips, Fx2, Fx), select_rows(slips, Tx2 + extra, Tx)
+                Fy, Ty = select_rows(slips, Fy2, Fy), select_rows(slips, Ty2 + extra, Ty)
+        return Fx, Tx, Fy, Ty

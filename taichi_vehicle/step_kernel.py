@@ -127,8 +127,8 @@ class StepKernel(CoupledWheels):
         the body's COM) that its spokes put on the body, the squared speed of its centre and
         the deepest penetration of its rim points. The wheel's state and its ground normal
         force are updated in place in ``State`` (in lanes still alive)."""
-        Fw, Tw, Fs, Ts, deepest, fn_sum, Rw, _n, _r = self._wheel_forces(pk, q, w, dt, xb, vb, wb, Rb, steer,
-                                                                         throttle, brake)
+        Fw, Tw, Fs, Ts, deepest, fn_sum, Rw, _n, _r, _b = self._wheel_forces(pk, q, w, dt, xb, vb, wb, Rb, steer,
+                                                                             throttle, brake)
         v2 = self._integrate_wheel(pk, w, dt, Fw, Tw, Rw, alive, fn_sum)
         return Fs, Ts, v2, deepest
 
@@ -138,7 +138,8 @@ class StepKernel(CoupledWheels):
         force and torque its spokes and motor put on the body (about the body's COM), the
         deepest penetration of its rim points, its ground normal force and its rotated
         orientation (the first half of the rotation with run.integrator's split rotation);
-        with implicit friction, the sums over its rim points in contact of fn n and fn r."""
+        with implicit friction, the sums over its rim points in contact of fn n and fn r; the
+        brake's part of the axle torque (within +-limit; strictly inside where the brake holds)."""
         m, s, c = self.model, self.state, self.control
         fast = ti.static(self.fast)
         I = (pk, w)
@@ -189,6 +190,7 @@ class StepKernel(CoupledWheels):
                            m.max_wheel_speed[pk])
         tw, tb = drive_torque(c.wheel_torque[pk, w], c.drive_mode[pk], axis)
         limit = brake * m.max_brake_torque[pk] * m.wheel_braked[pk, w]
+        brk = zero
         if ti.static(self._implicit_friction and not self._implicit_spokes):
             # 4c. the rims' friction, solved for the wheel given every other force of the step
             # (before the brake, which then holds the wheel against it)
@@ -201,11 +203,12 @@ class StepKernel(CoupledWheels):
             aw = matTvec(Rw, axis)                    # the axle in the wheel's frame
             k_inv = dot(aw, matvec(inv_Iw, aw)) + dot(axb, matvec(load_rows(m.inv_inertia, (pk, BODY), 9), axb))
             dw_other = dot(axis, matvec(Rw, matvec(inv_Iw, matTvec(Rw, Tw)))) * dt
-            tau += brake_torque(stopping_torque(w_rel, dw_other, 1.0 / k_inv, dt), tau, limit)
+            brk = brake_torque(stopping_torque(w_rel, dw_other, 1.0 / k_inv, dt), tau, limit)
+            tau += brk
         Tw += tw + axis * bc(tau)
         tb -= axis * bc(tau)
         Fs, Ts = Fa0 + Fa1, cross(a0, Fa0) + cross(a1, Fa1) + tb
-        return Fw, Tw, Fs, Ts, deepest, fn_sum, Rw, n_sum, r_sum
+        return Fw, Tw, Fs, Ts, deepest, fn_sum, Rw, n_sum, r_sum, brk
 
     @ti.func
     def _integrate_wheel(self, pk, w, dt, Fw, Tw, Rw, alive, fn_sum):
