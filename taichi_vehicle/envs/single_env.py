@@ -14,7 +14,7 @@ import numpy as np
 import gymnasium as gym
 from gymnasium.vector import AutoresetMode
 
-from .vector_env import VehicleVectorEnv
+from .vector_env import VehicleVectorEnv, check_actions, check_seed
 
 
 class VehicleEnv(gym.Env):
@@ -23,8 +23,10 @@ class VehicleEnv(gym.Env):
     ``scene_overrides``, ``render_size``) except ``num_envs`` and ``autoreset_mode``.
 
     ``step`` takes an action of shape (3,) (throttle [-1, 1], brake [0, 1], steer [-1, 1]):
-    a wrong shape or a non-finite value is a ValueError, values out of range are clipped.
-    After an episode ends (terminated or truncated), call ``reset``."""
+    not real numbers, a wrong shape or a non-finite value is a ValueError, values out of
+    range are clipped. After an episode ends (terminated or truncated), call ``reset``:
+    another ``step`` first is a ``gymnasium.error.ResetNeeded``; after ``close``, a
+    ``gymnasium.error.ClosedEnvironmentError``."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
@@ -57,18 +59,21 @@ class VehicleEnv(gym.Env):
                 for k, v in info.items() if not k.startswith("_")}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """``seed``: a non-negative int (NumPy integers too) or None; ``options`` as for
+        :meth:`VehicleVectorEnv.reset` (one vehicle)."""
+        self._vec._check_open("reset()")
+        seed = check_seed(seed, None)
+        self._vec._check_options(options)          # refused before anything changes
         super().reset(seed=seed)
         obs, info = self._vec.reset(seed=seed, options=options)
         self._needs_reset = False
         return obs[0], self._one(info)
 
     def step(self, action):
-        try:
-            a = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"action: not an array of numbers ({exc})") from None
-        if a.shape != (3,):
-            raise ValueError(f"action: expected shape (3,) (throttle, brake, steer), got {a.shape}")
+        self._vec._check_open("step()")
+        a = check_actions(action, (3,), "action")
+        if self._vec._done[0]:
+            raise gym.error.ResetNeeded("step(): the episode ended (terminated or truncated); call reset() first")
         obs, r, term, trunc, info = self._vec.step(a[None, :])
         return obs[0], float(r[0]), bool(term[0]), bool(trunc[0]), self._one(info)
 

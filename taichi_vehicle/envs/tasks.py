@@ -85,8 +85,11 @@ class Task:
     """One task; subclasses define :meth:`sample`, :meth:`features` and :meth:`evaluate`.
 
     ``ground_ranges``: ground parameter -> (lo, hi) of its uniform draw per episode
-    (``options`` of ``reset`` may fix any of them per vehicle instead). ``values``: the
-    names of the task's own per-vehicle episode values (targets), in the env's task state.
+    (``options`` of ``reset`` may fix any of them per vehicle instead). ``ground_limits``:
+    ground parameter -> (lo, hi), both included, of the values ``options`` may fix (the
+    task is well posed there: its start and target exist and the observations stay within
+    their box; every draw of ``ground_ranges`` lies inside). ``values``: the names of the
+    task's own per-vehicle episode values (targets), in the env's task state.
     """
 
     name: str
@@ -101,6 +104,7 @@ class Task:
     failure_penalty: float = 10.0
     z0: float = 2.0                 # initial.position z before initial.place_on_ground
     extra: dict = field(default_factory=dict)
+    ground_limits: dict = field(default_factory=dict)
 
     @property
     def n_features(self) -> int:
@@ -275,18 +279,25 @@ TASKS: dict[str, Task] = {
     "CrossCrest": CrossCrest(
         name="CrossCrest", scene="cosine_wave", overrides={},
         ground_ranges={"A": (0.1, 0.5), "k": (1.0, 1.0)},
+        # A >= 0: the start in a valley; k: the target (2 pi / k ahead, +-1 m) beyond the
+        # success radius (1 m) at k <= 3 and within the failure distance (20 m) at k >= 0.35
+        ground_limits={"A": (0.0, 2.0), "k": (0.35, 3.0)},
         feature_names=("target_dx", "target_dy", "target_distance"),
         values=("target_x", "target_y"), max_episode_steps=750,
         description="reach a target in the next valley, across the crest of a cosine wave"),
     "Climb": Climb(
         name="Climb", scene="parabola", overrides={},
         ground_ranges={"a": (0.03, 0.12)},
+        # a > 0: a hill to climb (a <= 0 has no goal height); a >= 0.005: the goal within
+        # sqrt(2 / 0.005) = 20 m
+        ground_limits={"a": (0.005, 1.0)},
         feature_names=("goal_dx", "cos_yaw", "sin_yaw", "h_goal"),
         values=("h_goal", "x_goal"), max_episode_steps=500,
         description="climb a parabola towards +x up to a random ground height"),
     "HoldSpeed": HoldSpeed(
         name="HoldSpeed", scene="cosine_wave", overrides={},
         ground_ranges={"A": (0.05, 0.25), "k": (0.7, 1.5)},
+        ground_limits={"A": (0.0, 2.0), "k": (0.0, 3.0)},
         feature_names=("v_target", "vx_error", "cos_yaw", "sin_yaw"),
         values=("v_target", "y0"), max_episode_steps=500,
         description="hold a random forward speed over a cosine wave of random amplitude"),
@@ -294,6 +305,7 @@ TASKS: dict[str, Task] = {
         name="Park", scene="plain_ground",
         overrides={"ground.kind": "slope", "ground.params.angle": 0.0},
         ground_ranges={"angle": (-6.0, 6.0)},
+        ground_limits={"angle": (-45.0, 45.0)},       # degrees
         feature_names=("target_dx", "target_dy", "target_distance", "speed"),
         values=("target_x", "target_y"), max_episode_steps=500,
         description="drive to a point on a gentle slope and stop within 0.5 m of it"),

@@ -9,11 +9,23 @@ own random stream. See docs/ENVS.md.
 
 Taichi is initialised lazily: if it is not initialised yet, the constructor calls
 ``taichi_vehicle.init(arch="cpu", fp=fp or 32)``; if it is, the env takes it as given and
-runs at its precision (``fp``, if given, must then agree). Nothing here runs at import.
+runs at its precision (``fp``, if given, must then agree). Nothing here runs at import
+(except registering a fork handler, see :func:`ensure_taichi`).
+
+Built by Gymnasium's ``AsyncVectorEnv`` (``gym.make_vec(..., vectorization_mode="async")``)
+as its "dummy" env in the main process, the env gives its spaces and metadata without
+starting Taichi or compiling (the simulator is built on first use), so that the worker
+processes, forked or spawned, each start their own Taichi. A Taichi started before a
+fork cannot be used in the forked process (its compiler threads are gone: it hangs), so
+that case is refused with an error saying what to use instead.
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+import sys
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -34,17 +46,73 @@ BASE_FEATURES = (
 
 
 def taichi_ready() -> bool:
-    """True when Taichi has been initialised (``ti.init``) in this process."""
+    """True when Taichi has been initialised (``ti.init``) in this process (or in the
+    process this one was forked from)."""
     import taichi as ti
 
     return ti.lang.impl.get_runtime().prog is not None
+
+
+def _taichi_started() -> bool:
+    """:func:`taichi_ready` without importing Taichi (False when it is not imported)."""
+    return "taichi" in sys.modules and taichi_ready()
+
+
+_FORKED_WITH_TAICHI = False      # this process was forked from one that had started Taichi
+
+
+def _after_fork_in_child() -> None:
+    global _FORKED_WITH_TAICHI
+    try:
+        _FORKED_WITH_TAICHI = _FORKED_WITH_TAICHI or _taichi_started()
+    except Exception:             # never let a fork handler fail
+        _FORKED_WITH_TAICHI = True
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork_in_child)
+
+FORK_ADVICE = ("use the batched env instead, gym.make_vec(id, num_envs=B) (VehicleVectorEnv, "
+               "vectorization_mode='vector_entry_point': all vehicles in one Simulator, much faster), "
+               "or give AsyncVectorEnv a fresh interpreter per worker: gym.make_vec(id, num_envs=B, "
+               "vectorization_mode='async', vector_kwargs={'context': 'spawn'}) (or 'forkserver')")
+
+
+def _async_dummy_start_method() -> str | None:
+    """The multiprocessing start method of the ``AsyncVectorEnv`` whose ``__init__`` is
+    building this env in this process (its "dummy" env, made for the spaces and metadata
+    only), or None when no AsyncVectorEnv is (a worker process is not its dummy)."""
+    try:
+        from gymnasium.vector import AsyncVectorEnv
+        import multiprocessing.process as mp_process
+        init_code = AsyncVectorEnv.__init__.__code__
+        boot_code = mp_process.BaseProcess._bootstrap.__code__
+    except (ImportError, AttributeError):
+        return None
+    f = sys._getframe(1)
+    while f is not None:
+        if f.f_code is boot_code:          # in a worker, below its process's bootstrap
+            return None
+        if f.f_code is init_code:
+            ctx = f.f_locals.get("context")
+            if isinstance(ctx, str):
+                return ctx
+            return multiprocessing.get_start_method(allow_none=True) or multiprocessing.get_all_start_methods()[0]
+        f = f.f_back
+    return None
 
 
 def ensure_taichi(fp: int | None = None, arch: str = "cpu") -> int:
     """Initialise Taichi if it is not yet (``taichi_vehicle.init(arch, fp or 32)``) and
     return the precision it runs at (32 or 64). If it is initialised already, it is taken
     as given; an ``fp`` that disagrees with it is a ValueError (initialising again would
-    invalidate every other field and simulator of the process)."""
+    invalidate every other field and simulator of the process). In a process forked from
+    one that had started Taichi it is a RuntimeError (that Taichi hangs in its compiler)."""
+    if _FORKED_WITH_TAICHI:
+        raise RuntimeError(
+            f"taichi_vehicle.envs: this process (pid {os.getpid()}) was forked from one that had "
+            "already started Taichi, whose compiler cannot run after a fork (it hangs); start "
+            "Taichi only in the child (build no env before forking), or " + FORK_ADVICE)
     import taichi as ti
 
     import taichi_vehicle as tv
@@ -58,6 +126,65 @@ def ensure_taichi(fp: int | None = None, arch: str = "cpu") -> int:
         raise ValueError(f"fp = {fp}: Taichi is already initialised with float{have}; "
                          f"pass fp=None (or {have}) to use it as it is")
     return have
+
+
+def _whole(value) -> int | None:
+    """``value`` as an int when it is a whole number (int, NumPy integer, or a float with
+    no fraction; not a bool), else None."""
+    if isinstance(value, (bool, np.bool_)):
+        return None
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)) and np.isfinite(value) and float(value).is_integer():
+        return int(value)
+    return None
+
+
+def positive_int(value, name: str) -> int:
+    """``value`` as an int >= 1, or a ValueError naming ``name``."""
+    n = _whole(value)
+    if n is None or n < 1:
+        raise ValueError(f"{name} = {value!r}: expected a positive whole number (>= 1)")
+    return n
+
+
+def check_seed(seed, n: int | None):
+    """A seed as given to ``reset``: None, a non-negative integer (NumPy integers included)
+    or, when ``n`` is given, a list of ``n`` of them; returned as Python ints."""
+    what = "a non-negative integer or None" + (f", or a list of {n} such integers (one per vehicle)" if n else "")
+
+    def one(s, where):
+        v = None if isinstance(s, (float, np.floating)) else _whole(s)
+        if v is None or v < 0:
+            raise ValueError(f"{where} = {s!r}: expected {what}")
+        return v
+
+    if seed is None:
+        return None
+    if n is not None and isinstance(seed, (list, tuple, np.ndarray)):
+        if (isinstance(seed, np.ndarray) and seed.ndim != 1) or len(seed) != n:
+            raise ValueError(f"seed: a list of seeds must have num_envs = {n} entries, got "
+                             f"{seed.shape if isinstance(seed, np.ndarray) else len(seed)}")
+        return [one(s, f"seed[{i}]") for i, s in enumerate(seed)]
+    return one(seed, "seed")
+
+
+def check_actions(actions, shape: tuple, what: str = "actions") -> np.ndarray:
+    """``actions`` as a float64 array of ``shape``: anything but real numbers (strings,
+    bools, complex numbers, objects), a wrong shape or a non-finite value is a ValueError."""
+    try:
+        a = np.asarray(actions)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{what}: not an array of numbers ({exc})") from None
+    if a.dtype.kind not in "iuf":
+        kind = {"b": "bools", "c": "complex numbers", "U": "strings", "S": "bytes", "O": "objects"}.get(
+            a.dtype.kind, f"dtype {a.dtype}")
+        raise ValueError(f"{what}: expected real numbers (throttle, brake, steer), got {kind} "
+                         f"(dtype {a.dtype})")
+    if a.shape != shape:
+        raise ValueError(f"{what}: expected shape {shape} (throttle, brake, steer"
+                         f"{' per vehicle' if len(shape) == 2 else ''}), got {a.shape}")
+    return a.astype(np.float64)
 
 
 def _as_mode(mode) -> AutoresetMode:
@@ -108,7 +235,6 @@ class VehicleVectorEnv(VectorEnv):
                  dt: float | None = None, substeps: int | None = None, fp: int | None = None, height_grid=None,
                  vehicle_ids=None, scene_overrides: dict | None = None, lanes: int | None = None,
                  render_size=(480, 480), render_vehicles: int = 16, integrator: str | None = None):
-        import taichi_vehicle as tv
         from taichi_vehicle.integrators import RECOMMENDED
 
         rec = RECOMMENDED["undamped"]
@@ -117,17 +243,14 @@ class VehicleVectorEnv(VectorEnv):
         self.integrator = rec["integrator"] if integrator is None else integrator
 
         self.task = get_task(task)
-        self.num_envs = int(num_envs)
-        if self.num_envs < 1:
-            raise ValueError(f"num_envs = {num_envs}: must be >= 1")
+        self.num_envs = positive_int(num_envs, "num_envs")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode = {render_mode!r}: must be None or 'rgb_array'")
         self.render_mode = render_mode
         self.autoreset_mode = _as_mode(autoreset_mode)
-        self.max_episode_steps = int(max_episode_steps or self.task.max_episode_steps)
-        self.substeps = int(substeps)
-        if self.substeps < 1:
-            raise ValueError(f"substeps = {substeps}: must be >= 1")
+        self.max_episode_steps = (self.task.max_episode_steps if max_episode_steps is None
+                                  else positive_int(max_episode_steps, "max_episode_steps"))
+        self.substeps = positive_int(substeps, "substeps")
         self.dt = float(dt)
         self.control_dt = self.dt * self.substeps
         self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode,
@@ -138,6 +261,12 @@ class VehicleVectorEnv(VectorEnv):
             raise ValueError(f"vehicle_ids: expected {B} non-negative integers")
         grid = np.asarray(DEFAULT_HEIGHT_GRID if height_grid is None else height_grid, dtype=float)
         self.height_grid = grid.reshape(-1, 2)
+        if (not isinstance(render_size, (tuple, list, np.ndarray)) or len(render_size) != 2
+                or any(_whole(v) is None or _whole(v) < 1 for v in render_size)):
+            raise ValueError(f"render_size = {render_size!r}: expected (width, height), two positive "
+                             f"whole numbers of pixels")
+        self.render_size = tuple(_whole(v) for v in render_size)
+        self.render_vehicles = int(render_vehicles)
 
         # -- spaces ---------------------------------------------------------------------
         n_obs = sum(n for _, n in BASE_FEATURES) + self.task.n_features + len(self.height_grid)
@@ -150,18 +279,6 @@ class VehicleVectorEnv(VectorEnv):
         self.action_space = spaces.Box(np.tile(ACTION_LOW, (B, 1)), np.tile(ACTION_HIGH, (B, 1)),
                                        (B, 3), np.float32)
 
-        # -- the simulator ---------------------------------------------------------------
-        self.fp = ensure_taichi(fp)
-        overrides = {**self.task.scene_overrides(), "run.dt": self.dt, "run.integrator": self.integrator,
-                     "run.precision": f"f{self.fp}", **(scene_overrides or {})}
-        self.scene = tv.load_scene(self.task.scene, overrides)
-        self.ground_keys = [f"ground.params.{p}" for p in self.scene.ground_expr.param_names]
-        self.sim = tv.Simulator(self.scene, n_vehicles=B, lanes=lanes)
-        self.sim.compile()
-        from .heights import HeightSampler
-        # (a heightmap ground: the NumPy sampler, which reads the batch's terrains)
-        self._heights = None if self.scene.ground_expr.uses_heightmap else HeightSampler(self.scene, self.fp)
-
         # -- per-vehicle bookkeeping -------------------------------------------------------
         self._rngs: list[np.random.Generator] | None = None
         self._ground_fixed: dict[str, np.ndarray] = {}      # options: ground params per vehicle
@@ -172,9 +289,53 @@ class VehicleVectorEnv(VectorEnv):
         self._episode = {k: np.zeros(B) for k in ("x", "y", "yaw")}
         self._raw: dict | None = None
         self._renderer = None
-        self.render_size = tuple(int(v) for v in render_size)
-        self.render_vehicles = int(render_vehicles)
         self.closed = False
+
+        # -- the simulator (Taichi) ------------------------------------------------------
+        self._build_args = {"fp": fp, "scene_overrides": scene_overrides, "lanes": lanes}
+        self._built = False
+        method = _async_dummy_start_method()
+        if method is None:
+            self._build()
+        elif method == "fork" and _taichi_started():
+            raise RuntimeError(
+                "gymnasium's AsyncVectorEnv with the 'fork' start method (vectorization_mode='async') "
+                "cannot run these envs in this process: Taichi is already started here, and a forked "
+                "worker would hang in its compiler; " + FORK_ADVICE)
+        # else: AsyncVectorEnv's dummy env, made for the spaces and metadata: no Taichi in this
+        # process, so that its workers start their own (built on first use, see __getattr__)
+
+    _LAZY = ("sim", "scene", "ground_keys", "fp", "_heights", "_param_specs")
+
+    def __getattr__(self, name):
+        # the simulator of an env made without it (AsyncVectorEnv's dummy) is built on first use
+        if name in VehicleVectorEnv._LAZY and self.__dict__.get("_built") is False:
+            self._build()
+            return getattr(self, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def _build(self) -> None:
+        """Start Taichi if need be, load the scene and compile the Simulator."""
+        import taichi_vehicle as tv
+        from taichi_vehicle.schema import Key
+
+        args = self._build_args
+        self.fp = ensure_taichi(args["fp"])
+        overrides = {**self.task.scene_overrides(), "run.dt": self.dt, "run.integrator": self.integrator,
+                     "run.precision": f"f{self.fp}", **(args["scene_overrides"] or {})}
+        self.scene = tv.load_scene(self.task.scene, overrides)
+        self.ground_keys = [f"ground.params.{p}" for p in self.scene.ground_expr.param_names]
+        # what options may set: any finite number (as a scene file), within the task's limits
+        self._param_specs = {}
+        for k in self.ground_keys:
+            lo, hi = self.task.ground_limits.get(k[len("ground.params."):], (None, None))
+            self._param_specs[k] = Key("float", 0.0, lo=lo, hi=hi)
+        self.sim = tv.Simulator(self.scene, n_vehicles=self.num_envs, lanes=args["lanes"])
+        self.sim.compile()
+        from .heights import HeightSampler
+        # (a heightmap ground: the NumPy sampler, which reads the batch's terrains)
+        self._heights = None if self.scene.ground_expr.uses_heightmap else HeightSampler(self.scene, self.fp)
+        self._built = True
 
     # ------------------------------------------------------------------ helpers
     def _value_names(self):
@@ -219,16 +380,9 @@ class VehicleVectorEnv(VectorEnv):
         return obs
 
     def _check_actions(self, actions) -> np.ndarray:
-        """(B, 3) float64 actions: a wrong shape or a non-finite value is a ValueError,
-        values out of the action space are clipped."""
-        try:
-            a = np.asarray(actions, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"actions: not an array of numbers ({exc})") from None
-        B = self.num_envs
-        if a.shape != (B, 3):
-            raise ValueError(f"actions: expected shape ({B}, 3) (throttle, brake, steer per vehicle), "
-                             f"got {a.shape}")
+        """(B, 3) float64 actions: not real numbers, a wrong shape or a non-finite value is a
+        ValueError, values out of the action space are clipped."""
+        a = check_actions(actions, (self.num_envs, 3))
         bad = ~np.isfinite(a)
         if bad.any():
             i, j = np.argwhere(bad)[0]
@@ -237,42 +391,89 @@ class VehicleVectorEnv(VectorEnv):
         return np.clip(a, ACTION_LOW, ACTION_HIGH)
 
     def _seed_streams(self, seed) -> None:
-        B = self.num_envs
+        """``seed``: None, an int, or a list of num_envs ints (as :func:`check_seed` returns)."""
         if seed is None:
             seed = int(np.random.SeedSequence().entropy % (2**63))
-        if isinstance(seed, (list, tuple, np.ndarray)):
-            if len(seed) != B:
-                raise ValueError(f"seed: a list of seeds must have num_envs = {B} entries")
+        if isinstance(seed, list):
             # one seed per row, combined with the row's stream id
-            self._rngs = [np.random.default_rng([int(s), int(v)]) for s, v in zip(seed, self.vehicle_ids)]
+            self._rngs = [np.random.default_rng([s, int(v)]) for s, v in zip(seed, self.vehicle_ids)]
         else:
-            self._rngs = [np.random.default_rng([int(seed), int(v)]) for v in self.vehicle_ids]
+            self._rngs = [np.random.default_rng([seed, int(v)]) for v in self.vehicle_ids]
 
-    def _set_options(self, options: dict) -> np.ndarray | None:
-        """Apply ``options`` (copied); return the reset mask (None: all)."""
-        options = dict(options or {})
+    def _check_ground_values(self, key: str, value) -> np.ndarray:
+        """(B,) float64 values of ground parameter ``key`` from a number or B numbers: each
+        checked as a scene file checks it (a finite number: ``SceneError`` otherwise) and
+        against the task's limits (``Task.ground_limits``)."""
+        from taichi_vehicle.schema import check_value
+
+        spec = self._param_specs[key]
+        where = f"options[{key!r}]"
         B = self.num_envs
-        mask = options.pop("reset_mask", None)
-        if mask is not None:
-            mask = np.asarray(mask)
-            if mask.shape != (B,) or mask.dtype != np.bool_:
-                raise ValueError(f"options['reset_mask']: expected a bool array of shape ({B},)")
-            if not mask.any():
-                raise ValueError("options['reset_mask']: must reset at least one vehicle")
+
+        def number(v, at):
+            if isinstance(v, (np.integer, np.floating)):
+                v = v.item()
+            return check_value(v, spec, at)        # SceneError: not a number, not finite, out of range
+
+        if not isinstance(value, (list, tuple, np.ndarray)):
+            return np.full(B, number(value, where), dtype=np.float64)
+        if isinstance(value, np.ndarray) and value.ndim == 0:
+            return np.full(B, number(value.item(), where), dtype=np.float64)
+        if (value.shape != (B,)) if isinstance(value, np.ndarray) else (len(value) != B):
+            shape = f"shape {value.shape}" if isinstance(value, np.ndarray) else f"{len(value)} entries"
+            raise ValueError(f"{where}: expected a number or {B} numbers (one per vehicle), got {shape}")
+        if isinstance(value, np.ndarray) and value.dtype.kind in "iuf":
+            arr = value.astype(np.float64)
+            ok = np.isfinite(arr)
+            if spec.lo is not None:
+                ok &= arr >= spec.lo
+            if spec.hi is not None:
+                ok &= arr <= spec.hi
+            if not ok.all():
+                i = int(np.flatnonzero(~ok)[0])
+                number(arr[i], f"{where}[{i}]")
+            return arr
+        return np.array([number(v, f"{where}[{i}]") for i, v in enumerate(value)], dtype=np.float64)
+
+    def _check_options(self, options) -> tuple[np.ndarray | None, dict]:
+        """Check ``options`` and change nothing: return the reset mask (None: all) and the
+        ground parameters to set (key -> (B,) values, or None: random again)."""
+        if options is None:
+            return None, {}
+        if not isinstance(options, Mapping):
+            raise ValueError(f"options = {options!r}: expected a dict (or None), e.g. "
+                             f"{{'reset_mask': mask, {self.ground_keys[0] if self.ground_keys else 'ground.params.X'!r}: values}}")
+        from taichi_vehicle.schema import _suggest
+
+        B = self.num_envs
+        mask = None
+        updates: dict = {}
         for key, value in options.items():
-            if key not in self.ground_keys:
-                raise ValueError(f"options: unknown key {key!r}; accepted: 'reset_mask' and the "
-                                 f"ground parameters {self.ground_keys} (arrays of {B} values, a "
-                                 f"number, or None to draw them at random again)")
-            if value is None:
-                self._ground_fixed.pop(key, None)
+            if key == "reset_mask":
+                try:
+                    mask = np.asarray(value)
+                except (TypeError, ValueError):
+                    mask = None
+                if mask is None or mask.shape != (B,) or mask.dtype != np.bool_:
+                    raise ValueError(f"options['reset_mask']: expected a bool array of shape ({B},), "
+                                     f"one entry per vehicle")
+                if not mask.any():
+                    raise ValueError("options['reset_mask']: must reset at least one vehicle")
                 continue
-            arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (B,)).copy() \
-                if np.ndim(value) == 0 else np.asarray(value, dtype=np.float64)
-            if arr.shape != (B,) or not np.isfinite(arr).all():
-                raise ValueError(f"options[{key!r}]: expected a finite number or {B} finite values")
-            self._ground_fixed[key] = arr
-        return mask
+            if key not in self.ground_keys:
+                names = [k[len("ground.params."):] for k in self.ground_keys]
+                kind = self.scene["ground.kind"]
+                if isinstance(key, str) and key.startswith("ground.params."):
+                    hint = (f"unknown key {key} for kind {kind!r}{_suggest(key[len('ground.params.'):], names)}; "
+                            f"its parameters are {', '.join(names) or 'none'}")
+                else:
+                    hint = f"unknown key {key!r}{_suggest(str(key), ['reset_mask', *self.ground_keys])}"
+                raise ValueError(f"options: {hint}. Accepted: 'reset_mask' and the ground parameters "
+                                 f"{self.ground_keys} (a number, {B} numbers, or None to draw them at "
+                                 f"random again); other scene values are set when the env is built "
+                                 f"(scene_overrides=)")
+            updates[key] = None if value is None else self._check_ground_values(key, value)
+        return mask, updates
 
     def _reset_rows(self, mask: np.ndarray) -> None:
         """New episodes for the vehicles of ``mask``: draw each one's start, ground and task
@@ -306,17 +507,32 @@ class VehicleVectorEnv(VectorEnv):
         self._done[rows] = False
 
     # ------------------------------------------------------------------ Gymnasium API
+    def _check_open(self, what: str) -> None:
+        if self.closed:
+            raise gym.error.ClosedEnvironmentError(
+                f"{what}: this {type(self).__name__} is closed (close() was called); build a new env")
+
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
         """Reset every vehicle (or those of ``options["reset_mask"]``) to a new episode.
 
         ``seed``: an int (row j draws from ``default_rng([seed, vehicle_ids[j]])``), a list
         of num_envs ints (row j: ``default_rng([seed[j], vehicle_ids[j]])``) or None
-        (continue the streams; fresh entropy at the first reset). ``options``: ground
-        parameters per vehicle, e.g. ``{"ground.params.A": array_B}`` (kept for every
-        later episode, autoresets included, until set again; None: random again), and
-        ``reset_mask`` (B,) bool. Returns ``(obs (B, D) float32, infos)``."""
-        super().reset(seed=None if isinstance(seed, (list, tuple, np.ndarray)) else seed)
-        mask = self._set_options(options)
+        (continue the streams; fresh entropy at the first reset); NumPy integers count as
+        ints. ``options``: ground parameters per vehicle, e.g.
+        ``{"ground.params.A": array_B}`` (kept for every later episode, autoresets included,
+        until set again; None: random again), each a finite number within the task's
+        ``ground_limits``, and ``reset_mask`` (B,) bool. Everything is checked before
+        anything changes: a refused reset leaves the env as it was. Returns
+        ``(obs (B, D) float32, infos)``."""
+        self._check_open("reset()")
+        seed = check_seed(seed, self.num_envs)
+        mask, updates = self._check_options(options)
+        super().reset(seed=None if isinstance(seed, list) else seed)
+        for key, arr in updates.items():
+            if arr is None:
+                self._ground_fixed.pop(key, None)
+            else:
+                self._ground_fixed[key] = arr
         if seed is not None or self._rngs is None:
             self._seed_streams(seed)
         if mask is None:
@@ -334,10 +550,22 @@ class VehicleVectorEnv(VectorEnv):
         truncations (B,) bool, infos)``; infos has ``success`` and ``failure`` (B,) bool
         (with their ``_success``/``_failure`` masks) and, in SAME_STEP mode, ``final_obs``
         (an object array: the last observation of the vehicles that ended, None
-        elsewhere) and ``final_info``, with their masks."""
+        elsewhere) and ``final_info``, with their masks.
+
+        In DISABLED autoreset mode a vehicle whose episode ended must be reset
+        (``reset(options={"reset_mask": mask})``) before the next step: stepping it is a
+        ``gymnasium.error.ResetNeeded`` naming the vehicles, and nothing is stepped (as
+        Gymnasium's own vector envs, which assume the user resets them)."""
+        self._check_open("step()")
         if self._rngs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = self._check_actions(actions)
+        if self.autoreset_mode == AutoresetMode.DISABLED and self._done.any():
+            ended = np.flatnonzero(self._done).tolist()
+            raise gym.error.ResetNeeded(
+                f"step(): the episodes of sub-environments {ended} ended (terminated or truncated) and "
+                f"autoreset_mode is DISABLED: reset them first, e.g. reset(options={{'reset_mask': mask}}) "
+                f"with mask true at {ended}")
         B = self.num_envs
         mode = self.autoreset_mode
         pending = self._autoreset.copy() if mode == AutoresetMode.NEXT_STEP else np.zeros(B, dtype=bool)
@@ -393,6 +621,7 @@ class VehicleVectorEnv(VectorEnv):
         the ground of vehicle 0 shaded by height, the first ``render_vehicles`` vehicles
         (body, wheels: dark in contact, light in the air) and their targets. None when
         ``render_mode`` is None."""
+        self._check_open("render()")
         if self.render_mode is None:
             gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
             return None
@@ -427,3 +656,4 @@ class VehicleVectorEnv(VectorEnv):
 
     def __repr__(self) -> str:
         return f"VehicleVectorEnv({self.task.name}, num_envs={self.num_envs})"
+
