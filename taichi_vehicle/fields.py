@@ -14,7 +14,7 @@ import taichi as ti
 
 from .builder import Batch
 
-_NP = {ti.f32: np.float32, ti.f64: np.float64, ti.i32: np.int32}
+_NP = {ti.f32: np.float32, ti.f64: np.float64, ti.i32: np.int32, ti.i64: np.int64}
 
 
 @ti.kernel
@@ -261,7 +261,7 @@ class State:
       R: (B, 5, 3, 3) orientation, body frame -> world (stored row-major as 9 values)
       omega: (B, 5, 3) angular velocity (R I0^-1 R^T L)
       status: (B,) i32 0 ok, 1 diverged (then frozen)
-      diverged_step: (B,) i32 step at which the vehicle diverged, -1 if it did not
+      diverged_step: (B,) i64 step at which the vehicle diverged, -1 if it did not
       max_penetration: (B,) deepest penetration of any point below the ground so far, m
       wheel_normal_force: (B, 4) ground normal force on each wheel's rim at the last step, N
       steer_angle: (B,) steering angle now (rate-limited towards steer * max_steer_angle), rad
@@ -277,7 +277,7 @@ class State:
         self.R = F(dtype, (5, 9))
         self.omega = F(dtype, (5, 3))
         self.status = F(ti.i32)
-        self.diverged_step = F(ti.i32)
+        self.diverged_step = F(ti.i64)
         self.max_penetration = F(dtype)
         self.wheel_normal_force = F(dtype, (4,))
         self.steer_angle = F(dtype)

@@ -142,6 +142,9 @@ def validate(raw: dict, source: str = "<scene>") -> Scene:
         raise SceneError(f"{source}: run.frame_interval = {r['frame_interval']} must be >= run.dt = {r['dt']}")
     if r["duration"] < r["frame_interval"]:
         raise SceneError(f"{source}: run.duration = {r['duration']} must be >= run.frame_interval")
+    if r["duration"] / r["dt"] > 2**53:
+        raise SceneError(f"{source}: run.duration / run.dt = {r['duration'] / r['dt']:.3g} steps: at most "
+                         f"2^53 = {2**53:.3g} can be counted (the time step * dt is exact below it)")
     ratio = r["frame_interval"] / r["dt"]
     if abs(ratio - round(ratio)) > 1e-6 * ratio:
         raise SceneError(f"{source}: run.frame_interval = {r['frame_interval']} must be a whole "

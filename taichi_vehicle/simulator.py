@@ -16,6 +16,7 @@ from .builder import Batch, build_batch
 from .fields import Control, Lanes, Model, State
 from .ground import ground_module
 from .integrators import INTEGRATORS
+from .limits import check_dt_resolves, check_positions_resolve, check_records_memory
 from .memory import check_batch_memory
 from .record import Records
 from .scene import Scene, SceneError
@@ -29,6 +30,10 @@ _RECORD_BYTES = 64 * 2**20   # bound of the per-launch frame buffer
 # a loop of n iterations counting n + 1): a longer launch stops stepping and recording
 # mid-run. On Vulkan, launches are kept under that count (with a margin).
 _VULKAN_LOOP_BUDGET = 65535 - 64
+# the most steps of one launch (the kernel's loop counts are 32-bit; its step counter is 64-bit)
+MAX_LAUNCH_STEPS = 2**30
+# the most steps a run may count: beyond, t = step dt is no longer exact in float64
+MAX_STEPS = 2**53
 
 
 def default_lanes(n_vehicles: int, fp, threads: int | None = None) -> int:
@@ -54,6 +59,24 @@ def current_fp():
 
 
 @ti.data_oriented
+def _count(n, what: str) -> int:
+    """``n`` as a Python int (numpy integers too); a float, bool or negative count is refused."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
+        raise TypeError(f"{what} = {n!r}: expected a whole number")
+    if n < 0:
+        raise ValueError(f"{what} = {n}: expected a number >= 0")
+    return int(n)
+
+
+def _far_keys(scene: Scene) -> str:
+    """The scene keys that can put a vehicle far from the origin, as given (for messages)."""
+    g = scene.values["ground"]
+    keys = [f"initial.position = {list(scene['initial.position'])}"]
+    if g.get("file") or g.get("terrain"):
+        keys += [f"ground.origin = {list(g['origin'])}", f"ground.height_offset = {g.get('height_offset', 0.0)}"]
+    return " (" + ", ".join(keys) + ")"
+
+
 class Simulator(StepKernel):
     """B vehicles of one scene, each with its own parameters.
 
@@ -81,6 +104,8 @@ class Simulator(StepKernel):
         B = int(n_vehicles if n_vehicles is not None else scene["run.vehicles"])
         check_batch_memory(B, scene["vehicle.rim_points"], f"{scene.source}: ")
         self.batch: Batch = build_batch(scene, n_vehicles, per_vehicle)
+        check_dt_resolves(float(scene["run.dt"]), fp, scene.source)
+        check_positions_resolve(self.batch.x, float(scene["run.dt"]), fp, scene.source, _far_keys(scene))
         self._per_vehicle = {k: np.array(v, dtype=float) for k, v in (per_vehicle or {}).items()}
         self.n_vehicles = self.batch.n_vehicles
         self.n_rim = self.batch.n_rim
@@ -146,6 +171,9 @@ class Simulator(StepKernel):
         return self.step_count * self.dt
 
     def _launch(self, n_frames: int, substeps: int, close_last: bool = True) -> None:
+        if not 0 <= n_frames * substeps <= MAX_LAUNCH_STEPS or self.step_count + n_frames * substeps > MAX_STEPS:
+            raise ValueError(f"a launch of {n_frames} x {substeps} steps after {self.step_count}: at most "
+                             f"{MAX_LAUNCH_STEPS} a launch and {MAX_STEPS} in all")
         t = time.perf_counter()
         self._advance(n_frames, substeps, self.dt, self.step_count, int(close_last))
         ti.sync()
@@ -170,20 +198,24 @@ class Simulator(StepKernel):
 
     def _piece_steps(self, time_bound: bool = True) -> int | None:
         """The most steps one launch should run: about ``launch_seconds`` of wall time
-        (from the measured rate) and within Vulkan's loop limit; None: no bound."""
-        caps = []
+        (from the measured rate), within Vulkan's loop limit and at most
+        :data:`MAX_LAUNCH_STEPS`."""
+        caps = [MAX_LAUNCH_STEPS]
         if time_bound and self._rate is not None:
             caps.append(max(1, int(self._rate * self.launch_seconds / self.n_vehicles)))
         if self._max_steps is not None:
             caps.append(self._max_steps)
-        return min(caps) if caps else None
+        return min(caps)
 
     def _launch_frame(self, substeps: int, time_bound: bool = True) -> None:
         """One frame, its first steps in open launches where it is longer than a launch
         should be (the same arithmetic as one launch)."""
         per = self._piece_steps(time_bound)
         left = substeps
-        while per is not None and left > per:
+        if self.step_count + left > MAX_STEPS:
+            raise ValueError(f"{left} more steps after {self.step_count} would pass {MAX_STEPS} (2^53), "
+                             f"beyond which the time step * dt is not exact")
+        while left > per:
             self._launch(1, per, close_last=False)
             left -= per
         self._launch(1, left)
@@ -220,7 +252,9 @@ class Simulator(StepKernel):
     def step(self, n_steps: int = 1) -> None:
         """Advance every vehicle by ``n_steps`` steps in one launch (on Vulkan, in as many
         as its loop limit needs); the orientations are re-orthonormalised at the end, as at
-        the end of a frame."""
+        the end of a frame. Steps are counted in 64 bits: more than 2^31 are run in
+        launches of at most :data:`MAX_LAUNCH_STEPS`."""
+        n_steps = _count(n_steps, "step: n_steps")
         if n_steps > 0:
             self._launch_frame(int(n_steps), time_bound=False)
 
@@ -234,7 +268,10 @@ class Simulator(StepKernel):
         Chunks are at most ``chunk_frames`` frames and about ``launch_seconds`` of wall
         time (:meth:`frames_per_launch`), so Ctrl-C (KeyboardInterrupt) acts within about
         that time, the frames done so far being in the records."""
-        n_frames = self.scene.n_frames if n_frames is None else int(n_frames)
+        n_frames = self.scene.n_frames if n_frames is None else _count(n_frames, "run: n_frames")
+        if records is None:
+            check_records_memory(n_frames + 1, self.n_vehicles, self.batch.n_points if points else 0,
+                                 f"{self.scene.source}: ")
         rec = records if records is not None else Records.start(self, points)
         chunk = 1 if points else (chunk_frames or self.max_chunk)
         done = 0
@@ -271,6 +308,8 @@ class Simulator(StepKernel):
             raise SceneError("reload: ground.H, vehicle.rim_points, run.precision and run.integrator "
                              "cannot change")
         batch = build_batch(scene, self.n_vehicles, per_vehicle)
+        check_dt_resolves(float(scene["run.dt"]), self.dtype, scene.source)
+        check_positions_resolve(batch.x, float(scene["run.dt"]), self.dtype, scene.source, _far_keys(scene))
         if batch.schedule_t.shape[2] != self.control.n_knots:
             raise SceneError(f"reload: control schedules of {batch.schedule_t.shape[2]} knots, "
                              f"this simulator was compiled for {self.control.n_knots}")

@@ -235,11 +235,12 @@ class StepKernel(CoupledWheels):
         return dot(vn, vn)
 
     @ti.kernel
-    def _advance(self, n_frames: ti.i32, substeps: ti.i32, dt: float, step0: ti.i32, close_last: ti.i32):
+    def _advance(self, n_frames: ti.i32, substeps: ti.i32, dt: float, step0: ti.i64, close_last: ti.i32):
         """``n_frames`` frames of ``substeps`` steps each, recorded into the record buffers;
         with ``close_last`` = 0 the last frame is left open (not recorded, orientations not
         re-orthonormalised), so a long frame can be split over several launches with the
-        same results bit for bit."""
+        same results bit for bit. Steps are counted in 64 bits (``step0``: the steps done
+        before); one launch runs fewer than 2^31 (Simulator._launch_frame splits)."""
         m, s = self.model, self.state
         fast = ti.static(self.fast)
         # Taichi's CPU backend hands a parallel range-for to its threads in blocks of 512
@@ -269,7 +270,7 @@ class StepKernel(CoupledWheels):
                     for k in range(substeps):
                         if alive.any():
                             # 0. the commands now, from the control schedules
-                            tnow = zero + step * dt
+                            tnow = zero + ti.cast(step, self.dtype) * dt
                             c = self.control
                             throttle = schedule_value(load_rows(c.schedule_t, (pk, 0), K), load_rows(c.schedule_v, (pk, 0), K), tnow)
                             brake = schedule_value(load_rows(c.schedule_t, (pk, 1), K), load_rows(c.schedule_v, (pk, 1), K), tnow)
