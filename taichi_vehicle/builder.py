@@ -213,6 +213,21 @@ def _schedule_values(key: str, default, given, n: int, spec: Key) -> dict:
     return {"t": t, "value": vals}
 
 
+def pad_knots(batch: "Batch", k: int, where: str = "") -> "Batch":
+    """Pad the batch's control schedules to ``k`` knots in place by repeating each one's last
+    knot (a knot repeated at the same time and value changes nothing); more knots than ``k``
+    are refused."""
+    have = batch.schedule_t.shape[2]
+    if have > k:
+        raise SceneError(f"{where}control schedules of {have} knots, but room for {k} (the knots "
+                         f"this simulator was compiled for)")
+    if have < k:
+        reps = [1] * (have - 1) + [k - have + 1]
+        batch.schedule_t = np.repeat(batch.schedule_t, reps, axis=2)
+        batch.schedule_v = np.repeat(batch.schedule_v, reps, axis=2)
+    return batch
+
+
 def control_schedules(val: dict, n: int) -> tuple[np.ndarray, np.ndarray]:
     """(B, 3, K) knot times and values of throttle, brake and steer with each vehicle's
     delay and scale applied (values clipped to the control's range); shorter schedules are

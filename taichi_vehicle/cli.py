@@ -201,8 +201,8 @@ def main_run(args) -> int:
 
     t0 = time.perf_counter()
     scene_name = Path(args.scene).stem if args.scene else "plain_ground"
+    scene = prepare(args)               # a bad scene leaves no output folder behind
     out = check_output_dir(args.out or Path("runs") / scene_name)   # before anything is computed
-    scene = prepare(args)
     if scene.has_sweep:
         print(f"note: {scene.source} has a [sweep] table; 'taichi-vehicle sweep {args.scene}' runs "
               f"the sweep, 'run' runs one batch of the scene as it is", file=sys.stderr)

@@ -13,6 +13,7 @@ import numpy as np
 import taichi as ti
 
 from .builder import Batch
+from .schema import _suggest
 
 _NP = {ti.f32: np.float32, ti.f64: np.float64, ti.i32: np.int32, ti.i64: np.int64}
 
@@ -371,15 +372,31 @@ class Control:
         self.lanes.put(self.schedule_v, self._v)
 
     def set_schedule(self, name: str, t, value) -> None:
-        """Replace one control's schedule: ``t`` (K,) or (B, K) increasing times, ``value``
-        of the same shape (K = this batch's number of knots, ``n_knots``)."""
+        """Replace one control's schedule: ``t`` (K,) or (B, K) times, not decreasing (a
+        time repeated is a step change), ``value`` of the same shape; K from 1 to this
+        batch's number of knots, ``n_knots`` (fewer are padded by repeating the last knot,
+        which changes nothing). Values are clipped to the control's range."""
+        if name not in self.NAMES:
+            raise ValueError(f"set_schedule: unknown control {name!r}{_suggest(str(name), self.NAMES)}; "
+                             f"controls are {', '.join(self.NAMES)}")
         i = self.NAMES.index(name)
         B, K = self.lanes.n_vehicles, self.n_knots
-        t = np.broadcast_to(np.asarray(t, dtype=float), (B, K))
-        v = np.broadcast_to(np.asarray(value, dtype=float), (B, K))
+        try:
+            t, v = np.asarray(t, dtype=float), np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"set_schedule({name!r}): times and values must be numbers") from None
+        if t.ndim == 0 or t.ndim > 2 or t.shape != v.shape or (t.ndim == 2 and t.shape[0] != B):
+            raise ValueError(f"set_schedule({name!r}): t and value must both have shape (k,) or ({B}, k), "
+                             f"got {t.shape} and {v.shape}")
+        k = t.shape[-1]
+        if not 1 <= k <= K:
+            raise ValueError(f"set_schedule({name!r}): {k} knots, but this simulator holds 1 to {K} "
+                             f"(its scene's longest schedule; build it with Simulator(..., knots=N) for more)")
+        t, v = np.broadcast_to(t, (B, k)), np.broadcast_to(v, (B, k))
         if not (np.isfinite(t).all() and np.isfinite(v).all()) or (np.diff(t, axis=1) < 0).any():
             raise ValueError(f"set_schedule({name!r}): times must be finite and not decreasing, values finite")
-        self._t[:, i], self._v[:, i] = t, np.clip(v, *self.RANGES[name])
+        self._t[:, i, :k], self._v[:, i, :k] = t, np.clip(v, *self.RANGES[name])
+        self._t[:, i, k:], self._v[:, i, k:] = self._t[:, i, k - 1:k], self._v[:, i, k - 1:k]
         self.lanes.put_many([(self.schedule_t, self._t), (self.schedule_v, self._v)])
 
     def set_wheel_torque(self, torque) -> None:

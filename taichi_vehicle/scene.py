@@ -270,16 +270,21 @@ def _set_dotted(raw: dict, dotted: str, value, where: str):
 
 
 def resolve_scene_path(name: str | Path | None) -> Path:
-    """A path as given, or the name of a bundled scene (with or without .toml)."""
+    """A scene file as given, or the name of a bundled scene (with or without .toml). A
+    folder is not a scene file: a folder named like a bundled scene (an output folder
+    ``circle/`` of an earlier run, say) does not hide the bundled scene."""
     if name is None:
         name = "plain_ground"
     p = Path(name)
-    if p.exists():
+    if p.is_file():
         return p
     for cand in (SCENES_DIR / f"{name}.toml", SCENES_DIR / str(name)):
-        if cand.exists():
+        if cand.is_file():
             return cand
     bundled = sorted(q.stem for q in SCENES_DIR.glob("*.toml"))
+    if p.is_dir():
+        raise SceneError(f"scene '{name}' is a folder, not a scene file; give a .toml file or a "
+                         f"bundled scene ({', '.join(bundled)}){_suggest(str(p.name), bundled)}")
     raise SceneError(f"scene '{name}' not found: not a file, nor a bundled scene "
                      f"({', '.join(bundled)}){_suggest(str(p.stem), bundled)}")
 

@@ -242,7 +242,8 @@ MAX_KNOTS = 64
 
 def _check_schedule(v: dict, spec: Key, where: str) -> dict:
     """``{t = [...], value = [...]}``: as many times as values (1 to MAX_KNOTS), times
-    finite and increasing, values within the key's range."""
+    finite and not decreasing (a time given twice is a step change: the value jumps there),
+    values within the key's range."""
     extra = sorted(set(v) - {"t", "value"})
     if extra:
         raise SceneError(f"{where}: unknown key {extra[0]!r} in a schedule{_suggest(extra[0], ['t', 'value'])}; "
@@ -257,8 +258,9 @@ def _check_schedule(v: dict, spec: Key, where: str) -> dict:
     ts = [_check_number(x, Key("float", 0.0), f"{where}.t[{i}]") for i, x in enumerate(t)]
     vs = [_check_number(x, spec, f"{where}.value[{i}]") for i, x in enumerate(val)]
     for i in range(1, len(ts)):
-        if not ts[i] > ts[i - 1]:
-            raise SceneError(f"{where}.t = {ts}: times must increase (t[{i}] = {ts[i]} is not > {ts[i - 1]})")
+        if ts[i] < ts[i - 1]:
+            raise SceneError(f"{where}.t = {ts}: times must not decrease (t[{i}] = {ts[i]} < {ts[i - 1]}; "
+                             f"a time given twice is a step change)")
     return {"t": ts, "value": vs}
 
 

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import taichi as ti
 
-from .builder import Batch, build_batch
+from .builder import Batch, build_batch, pad_knots
 from .fields import Control, Lanes, Model, State
 from .ground import ground_module
 from .integrators import INTEGRATORS
@@ -20,6 +20,7 @@ from .limits import check_dt_resolves, check_positions_resolve, check_records_me
 from .memory import check_batch_memory
 from .record import Records
 from .scene import Scene, SceneError
+from .schema import MAX_KNOTS, _suggest as suggest
 from .step_kernel import RECORD_COLUMNS, RECORDS, StepKernel
 from .spoke_fields import SpokeFields
 from .terrain_field import TerrainField
@@ -87,11 +88,13 @@ class Simulator(StepKernel):
     in SIMD lanes (default: :func:`default_lanes`, from B and the precision; see
     docs/PERFORMANCE.md). Results do not depend on the lane width nor on the batch:
     vehicle i of any batch is bit for bit the same vehicle run alone (Taichi runs
-    without fast-math, see :func:`taichi_vehicle.init`).
+    without fast-math, see :func:`taichi_vehicle.init`). ``knots``: room for control
+    schedules of up to that many knots (``Control.set_schedule``; default the scene's
+    longest schedule).
     """
 
     def __init__(self, scene: Scene, n_vehicles: int | None = None, per_vehicle: dict | None = None,
-                 check_precision: bool = True, lanes: int | None = None):
+                 check_precision: bool = True, lanes: int | None = None, knots: int | None = None):
         self.scene = scene
         fp = current_fp()
         want = ti.f32 if scene["run.precision"] == "f32" else ti.f64
@@ -104,6 +107,10 @@ class Simulator(StepKernel):
         B = int(n_vehicles if n_vehicles is not None else scene["run.vehicles"])
         check_batch_memory(B, scene["vehicle.rim_points"], f"{scene.source}: ")
         self.batch: Batch = build_batch(scene, n_vehicles, per_vehicle)
+        if knots is not None:
+            if isinstance(knots, bool) or not isinstance(knots, (int, np.integer)) or not 1 <= knots <= MAX_KNOTS:
+                raise ValueError(f"Simulator: knots = {knots!r}: expected a whole number from 1 to {MAX_KNOTS}")
+            pad_knots(self.batch, max(int(knots), self.batch.schedule_t.shape[2]))
         check_dt_resolves(float(scene["run.dt"]), fp, scene.source)
         check_positions_resolve(self.batch.x, float(scene["run.dt"]), fp, scene.source, _far_keys(scene))
         self._per_vehicle = {k: np.array(v, dtype=float) for k, v in (per_vehicle or {}).items()}
@@ -310,9 +317,7 @@ class Simulator(StepKernel):
         batch = build_batch(scene, self.n_vehicles, per_vehicle)
         check_dt_resolves(float(scene["run.dt"]), self.dtype, scene.source)
         check_positions_resolve(batch.x, float(scene["run.dt"]), self.dtype, scene.source, _far_keys(scene))
-        if batch.schedule_t.shape[2] != self.control.n_knots:
-            raise SceneError(f"reload: control schedules of {batch.schedule_t.shape[2]} knots, "
-                             f"this simulator was compiled for {self.control.n_knots}")
+        pad_knots(batch, self.control.n_knots, "reload: ")
         self.scene, self.batch = scene, batch
         self._per_vehicle = {k: np.array(v, dtype=float) for k, v in (per_vehicle or {}).items()}
         self.model.load(self.batch)
@@ -345,9 +350,18 @@ class Simulator(StepKernel):
         rows = np.flatnonzero(mask)
         if rows.size == 0 and not per_vehicle:
             return
+        if per_vehicle is not None and not isinstance(per_vehicle, dict):
+            raise TypeError(f"reset_vehicles: per_vehicle must be a dict of key -> values, got {type(per_vehicle).__name__}")
+        allowed = self.scene.per_vehicle_keys()
         values = {k: v.copy() for k, v in self._per_vehicle.items()}   # kept only if all is well
         for k, v in (per_vehicle or {}).items():
-            given = np.asarray(v, dtype=float)
+            if k not in allowed:
+                raise SceneError(f"reset_vehicles: per-vehicle key {k!r} cannot vary per vehicle"
+                                 f"{suggest(str(k), allowed)}; keys that can: {', '.join(allowed)}")
+            try:
+                given = np.asarray(v, dtype=float)
+            except (TypeError, ValueError):
+                raise SceneError(f"reset_vehicles: per-vehicle {k} = {v!r}: expected numbers") from None
             if given.shape[:1] not in ((B,), (rows.size,)):
                 raise ValueError(f"reset_vehicles: per-vehicle {k} must have {B} or {rows.size} rows, "
                                  f"got shape {given.shape}")
@@ -358,7 +372,9 @@ class Simulator(StepKernel):
         if rows.size == 0:
             self._per_vehicle = values
             return
-        sub = build_batch(self.scene, rows.size, {k: v[rows] for k, v in values.items()})
+        sub = pad_knots(build_batch(self.scene, rows.size, {k: v[rows] for k, v in values.items()}),
+                        self.control.n_knots)
+        check_positions_resolve(sub.x, self.dt, self.dtype, self.scene.source, _far_keys(self.scene))
         if self.terrain is not None:
             self._terrain_rows(sub)
         self._per_vehicle = values

@@ -114,7 +114,7 @@ def test_bad_control_inputs_give_clear_errors_or_documented_clips(f64):
 
 def test_schedule_keys_are_checked(tmp_path):
     from taichi_vehicle.scene import SceneError
-    with pytest.raises(SceneError, match="times must increase"):
+    with pytest.raises(SceneError, match="times must not decrease"):
         scene("plain_ground", control__steer={"t": [0.0, 1.0, 0.5], "value": [0.0, 0.5, 0.5]})
     with pytest.raises(SceneError, match=r"control.brake.value\[1\].*out of range"):
         scene("plain_ground", control__brake={"t": [0.0, 1.0], "value": [0.0, 2.0]})

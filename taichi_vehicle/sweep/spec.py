@@ -108,7 +108,7 @@ def resolve_key(scene: Scene, name: str, where: str = "--vary") -> KeyInfo:
     if spec.kind == "torque" and isinstance(current, tuple):
         raise SweepError(f"{where} {name}: {text} is a list of 4 torques in this scene; vary one "
                          f"component, e.g. {text}[0], or set it to a number first with --set")
-    numeric = spec.kind in ("float", "int", "spin", "torque")
+    numeric = spec.kind in ("float", "int", "spin", "torque", "schedule")   # a schedule: a constant command
     return KeyInfo(text, text, None, spec, per_vehicle, numeric)
 
 
