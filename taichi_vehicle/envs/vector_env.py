@@ -259,8 +259,7 @@ class VehicleVectorEnv(VectorEnv):
         self.vehicle_ids = np.arange(B) if vehicle_ids is None else np.asarray(vehicle_ids, dtype=np.int64)
         if self.vehicle_ids.shape != (B,) or (self.vehicle_ids < 0).any():
             raise ValueError(f"vehicle_ids: expected {B} non-negative integers")
-        grid = np.asarray(DEFAULT_HEIGHT_GRID if height_grid is None else height_grid, dtype=float)
-        self.height_grid = grid.reshape(-1, 2)
+        self.height_grid = _height_grid(DEFAULT_HEIGHT_GRID if height_grid is None else height_grid)
         if (not isinstance(render_size, (tuple, list, np.ndarray)) or len(render_size) != 2
                 or any(_whole(v) is None or _whole(v) < 1 for v in render_size)):
             raise ValueError(f"render_size = {render_size!r}: expected (width, height), two positive "
@@ -657,3 +656,23 @@ class VehicleVectorEnv(VectorEnv):
     def __repr__(self) -> str:
         return f"VehicleVectorEnv({self.task.name}, num_envs={self.num_envs})"
 
+
+def _height_grid(value) -> np.ndarray:
+    """``height_grid`` as an (n, 2) float array of finite offsets [x forward, y left] (one
+    pair [x, y] is one sample; [] none); a ValueError naming the key and the shape expected
+    otherwise (a reshape would silently pair up the numbers of any other shape)."""
+    expect = ("height_grid must be (n, 2) offsets [[x, y], ...] of the ground-height samples, "
+              "m (x forward, y left of the heading), e.g. [[0.0, 0.0], [1.5, 0.0]]")
+    try:
+        grid = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{expect}; got {value!r}, not a table of numbers") from None
+    if grid.size == 0:
+        return np.zeros((0, 2))
+    if grid.shape == (2,):
+        grid = grid[None, :]
+    if grid.ndim != 2 or grid.shape[1] != 2:
+        raise ValueError(f"{expect}; got shape {grid.shape} ({value!r})")
+    if not np.isfinite(grid).all():
+        raise ValueError(f"{expect}; got non-finite offsets ({value!r})")
+    return grid
