@@ -45,10 +45,15 @@ class TerrainField:
             from .scene import SceneError
             raise SceneError(f"reload: the terrains need {terrain.data.shape[0]} grid nodes, more than "
                              f"the {self.capacity} this Simulator was made with; make a new Simulator")
-        data = np.zeros((self.capacity, 4))
-        data[:terrain.data.shape[0]] = terrain.data
         np_dtype = np.float32 if self.dtype == ti.f32 else np.float64
-        self.nodes.from_numpy(data.astype(np_dtype))
+        n = terrain.data.shape[0]
+        if n == self.capacity and terrain.data.dtype == np_dtype:
+            data = terrain.data           # no copy of the node table (it can be large)
+        else:
+            data = np.zeros((self.capacity, 4), np_dtype)
+            data[:n] = terrain.data
+        self.nodes.from_numpy(data)
+        del data
         tiles = np.zeros(self.tile_capacity)
         tiles[:terrain.tiles.shape[0]] = terrain.tiles
         self.tiles.from_numpy(tiles.astype(np_dtype))

@@ -6,11 +6,12 @@ No Taichi here. See :mod:`.heightmap` for the grid, interpolation and off-grid c
 """
 
 from .cache import cached_terrain
-from .heightmap import (Heightmap, TerrainError, evaluate, evaluate_packed, load_heightmap,
-                        node_data, pack_terrains, sample_function)
-from .procedural import GENERATORS, generate, validate_params
-from .terrain_set import TerrainSet, terrain_for_batch
+from .heightmap import (Heightmap, TerrainError, TerrainMemoryError, evaluate, evaluate_packed,
+                        file_shape, load_heightmap, node_data, pack_terrains, sample_function)
+from .procedural import GENERATORS, generate, grid_shape, validate_params
+from .terrain_set import TerrainSet, check_precision, terrain_for_batch
 
-__all__ = ["TerrainError", "Heightmap", "load_heightmap", "node_data", "evaluate",
-           "sample_function", "pack_terrains", "evaluate_packed", "generate",
-           "validate_params", "GENERATORS", "cached_terrain", "TerrainSet", "terrain_for_batch"]
+__all__ = ["TerrainError", "TerrainMemoryError", "Heightmap", "load_heightmap", "file_shape",
+           "node_data", "evaluate", "sample_function", "pack_terrains", "evaluate_packed",
+           "generate", "grid_shape", "validate_params", "GENERATORS", "cached_terrain",
+           "TerrainSet", "check_precision", "terrain_for_batch"]

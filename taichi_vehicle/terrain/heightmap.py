@@ -31,13 +31,18 @@ Several terrains are packed into one flat table for per-vehicle terrain in a bat
 from __future__ import annotations
 
 import math
+import struct
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["TerrainError", "Heightmap", "load_heightmap", "fd_weights", "node_data",
-           "evaluate", "sample_function", "pack_terrains", "evaluate_packed"]
+from .. import memory as _memory
+
+__all__ = ["TerrainError", "TerrainMemoryError", "Heightmap", "load_heightmap", "file_shape",
+           "fd_weights", "node_data", "evaluate", "sample_function", "pack_terrains",
+           "evaluate_packed"]
 
 _MAX16 = 65535.0
 _BAD_MODES = {"RGB": "an RGB image", "RGBA": "an RGBA image", "P": "a palette (mode P) image",
@@ -47,6 +52,14 @@ _BAD_MODES = {"RGB": "an RGB image", "RGBA": "an RGBA image", "P": "a palette (m
 
 class TerrainError(ValueError):
     """A bad terrain: file, array, parameters or grid (the message names which)."""
+
+
+class TerrainMemoryError(TerrainError, _memory.MemoryLimitError):
+    """A terrain that would not fit in the memory available (the message gives both)."""
+
+
+#: elements per temporary array of the blocked loops (node data, tile bounds, generators)
+BLOCK = 1 << 16
 
 
 def _pair(value, name, where, positive=False):
@@ -61,19 +74,44 @@ def _pair(value, name, where, positive=False):
     return (a, b)
 
 
+def _check_shape(shape, where):
+    """Raise TerrainError unless ``shape`` is that of a 2-D grid of >= 2x2 values."""
+    shape = tuple(int(n) for n in shape)
+    if len(shape) != 2:
+        raise TerrainError(f"{where}: heights must be a 2-D array, got {len(shape)}-D "
+                           f"(shape {shape})")
+    if min(shape) < 2:
+        raise TerrainError(f"{where}: heights need at least 2 points along each axis, "
+                           f"got shape {shape}")
+
+
+def _check_finite(arr, where, what="heights"):
+    """Raise TerrainError unless every value of ``arr`` is finite."""
+    if np.isfinite(arr).all():
+        return
+    bad = ~np.isfinite(arr)
+    first = tuple(int(k) for k in np.argwhere(bad)[0])
+    raise TerrainError(f"{where}: {int(bad.sum())} non-finite {what} (NaN or inf), "
+                       f"the first at index {first}")
+
+
 def _check_heights(arr, where):
     """Raise TerrainError unless ``arr`` is a 2-D grid of >= 2x2 finite values."""
-    if arr.ndim != 2:
-        raise TerrainError(f"{where}: heights must be a 2-D array, got {arr.ndim}-D "
-                           f"(shape {arr.shape})")
-    if min(arr.shape) < 2:
-        raise TerrainError(f"{where}: heights need at least 2 points along each axis, "
-                           f"got shape {arr.shape}")
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        first = tuple(int(k) for k in np.argwhere(bad)[0])
-        raise TerrainError(f"{where}: {int(bad.sum())} non-finite heights (NaN or inf), "
-                           f"the first at index {first}")
+    _check_shape(arr.shape, where)
+    _check_finite(arr, where)
+
+
+def check_file_memory(shape, where):
+    """TerrainMemoryError if loading a heightmap of ``shape`` would need more memory than
+    is available (:data:`taichi_vehicle.memory.TERRAIN_BYTES_PER_NODE` per node)."""
+    nx, ny = (int(n) for n in shape)
+    need, have = _memory.terrain_bytes(nx * ny), _memory.available_bytes()
+    if have is not None and need > have:
+        raise TerrainMemoryError(
+            f"{where}: a {nx:,} x {ny:,} heightmap ({nx * ny:,} nodes) needs about "
+            f"{_memory.format_bytes(need)} to load ({_memory.TERRAIN_BYTES_PER_NODE} bytes per "
+            f"node: its heights, their interpolation data and the simulator's copy), but "
+            f"{_memory.format_bytes(have)} of memory is available; use a smaller or coarser map")
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,6 +140,23 @@ class Heightmap:
         object.__setattr__(self, "size", _pair(self.size, "size", where, positive=True))
         object.__setattr__(self, "origin", _pair(self.origin, "origin", where))
 
+    @classmethod
+    def _adopt(cls, heights, size, origin=(0.0, 0.0), source="<array>") -> "Heightmap":
+        """A Heightmap around ``heights`` without copying it: a float64 C-contiguous array
+        that the caller hands over (it is made read-only). Checked like the constructor."""
+        where = f"terrain {source!r}"
+        if not (isinstance(heights, np.ndarray) and heights.dtype == np.float64
+                and heights.flags.c_contiguous):
+            return cls(heights, size, origin, source)
+        _check_heights(heights, where)
+        heights.flags.writeable = False
+        hm = object.__new__(cls)
+        object.__setattr__(hm, "heights", heights)
+        object.__setattr__(hm, "size", _pair(size, "size", where, positive=True))
+        object.__setattr__(hm, "origin", _pair(origin, "origin", where))
+        object.__setattr__(hm, "source", source)
+        return hm
+
     @property
     def shape(self) -> tuple[int, int]:
         """(nx, ny): the number of nodes along x and y."""
@@ -128,6 +183,86 @@ class Heightmap:
         return float(self.heights.min())
 
 
+def _resolve(path, base_dir):
+    p = Path(path)
+    if base_dir is not None and not p.is_absolute():
+        p = Path(base_dir) / p
+    return p, f"terrain file {str(p)!r}"
+
+
+def file_shape(path, base_dir=None) -> tuple[int, int]:
+    """(nx, ny) of a heightmap file, from its header alone (nothing is decoded):
+    ``np.load(mmap_mode="r")`` for ``.npy``, the IHDR chunk for PNG. TerrainError (naming
+    the file) for a missing or unreadable file, a wrong extension or a grid that is not
+    2-D with at least 2 nodes per axis."""
+    p, where = _resolve(path, base_dir)
+    ext = _check_path(p, where)
+    if ext == ".npy":
+        shape = _npy_header(p, where)[0].shape
+    else:
+        shape = _png_header(p, where)[:2]       # (width, height): columns run along x
+    _check_shape(shape, where)
+    return tuple(int(n) for n in shape)
+
+
+def _check_path(p, where):
+    ext = p.suffix.lower()
+    if ext not in (".npy", ".png"):
+        raise TerrainError(f"{where}: unsupported extension {p.suffix!r}; a heightmap must be "
+                           "a .npy array or a greyscale .png")
+    if not p.is_file():
+        raise TerrainError(f"{where}: no such file")
+    return ext
+
+
+def _npy_header(p, where):
+    """The file's array, memory-mapped (its header read, no data): a numpy.memmap."""
+    try:
+        arr = np.load(p, mmap_mode="r", allow_pickle=False)
+    except Exception as exc:  # noqa: BLE001 - any failure means an unreadable file
+        raise TerrainError(f"{where}: unreadable .npy file ({exc})") from None
+    if not isinstance(arr, np.ndarray):
+        if hasattr(arr, "close"):
+            arr.close()
+        raise TerrainError(f"{where}: not a single .npy array")
+    if arr.dtype.kind not in "iuf":
+        raise TerrainError(f"{where}: heights must be real numbers, got dtype {arr.dtype}")
+    return arr, 1.0
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_COLOURS = {0: "greyscale", 2: "an RGB image", 3: "a palette (mode P) image",
+                4: "a greyscale image with alpha (mode LA)", 6: "an RGBA image"}
+
+
+def _png_header(p, where):
+    """(width, height, bit depth, colour type) from a PNG's IHDR chunk (read, not decoded,
+    so that a huge image is refused before Pillow allocates it)."""
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(33)
+    except OSError as exc:
+        raise TerrainError(f"{where}: unreadable file ({exc})") from None
+    if len(head) < 33 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        _not_png(p, where)
+    width, height, depth, colour = struct.unpack(">IIBB", head[16:26])
+    return width, height, depth, colour
+
+
+def _not_png(p, where):
+    """Raise the TerrainError for a file without a PNG header: what Pillow takes it for."""
+    from PIL import Image
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with Image.open(p) as img:        # identifies the format, decodes nothing
+                fmt = img.format
+    except Exception as exc:  # noqa: BLE001 - corrupt, truncated, not an image ...
+        raise TerrainError(f"{where}: unreadable or corrupt PNG ({exc})") from None
+    raise TerrainError(f"{where}: not a PNG file (its content is {fmt})")
+
+
 def load_heightmap(path, size, origin=(0.0, 0.0), height_scale=1.0, height_offset=0.0,
                    base_dir=None) -> Heightmap:
     """Read a heightmap from a ``.npy`` or greyscale ``.png`` file.
@@ -138,48 +273,74 @@ def load_heightmap(path, size, origin=(0.0, 0.0), height_scale=1.0, height_offse
     ``heights = img[::-1, :].T`` (the image's top row is the largest y, columns along x).
     A relative ``path`` is taken relative to ``base_dir`` when given. ``size`` = (Lx, Ly).
     Every problem raises TerrainError naming the resolved file.
+
+    The file's header is read first: a grid that would not fit in the memory available
+    (:func:`check_file_memory`) is refused before its data is read (TerrainMemoryError,
+    also a :class:`taichi_vehicle.memory.MemoryLimitError`). The heights are then made in
+    one float64 array (about 8 bytes per node besides the file's own pixels).
     """
-    p = Path(path)
-    if base_dir is not None and not p.is_absolute():
-        p = Path(base_dir) / p
-    where = f"terrain file {str(p)!r}"
+    p, where = _resolve(path, base_dir)
     size = _pair(size, "size", where, positive=True)
     origin = _pair(origin, "origin", where)
     scale, offset = _pair((height_scale, height_offset), "height_scale/height_offset", where)
-    ext = p.suffix.lower()
-    if ext not in (".npy", ".png"):
-        raise TerrainError(f"{where}: unsupported extension {p.suffix!r}; a heightmap must be "
-                           "a .npy array or a greyscale .png")
-    if not p.is_file():
-        raise TerrainError(f"{where}: no such file")
+    ext = _check_path(p, where)
     if ext == ".npy":
+        mm, maxval = _npy_header(p, where)
+        _check_shape(mm.shape, where)   # dimensionality and size first: clearer than a scale error
+        check_file_memory(mm.shape, where)
+        heights = np.empty(mm.shape, dtype=np.float64)
         try:
-            arr = np.load(p, allow_pickle=False)
-        except Exception as exc:  # noqa: BLE001 - any failure means an unreadable file
+            np.copyto(heights, mm, casting="unsafe")   # converted from the mapped file, C order
+        except (OSError, ValueError) as exc:
             raise TerrainError(f"{where}: unreadable .npy file ({exc})") from None
-        if not isinstance(arr, np.ndarray):
-            raise TerrainError(f"{where}: not a single .npy array")
-        if arr.dtype.kind not in "iuf":
-            raise TerrainError(f"{where}: heights must be real numbers, got dtype {arr.dtype}")
-        maxval = 1.0
+        finally:
+            del mm
     else:
-        arr, maxval = _read_png(p, where)
-        if arr.ndim == 2:
-            arr = arr[::-1, :].T
-    _check_heights(arr, where)   # dimensionality and size first: clearer than a scale error
-    heights = offset + scale * (arr.astype(np.float64) / maxval)
-    _check_heights(heights, where)
-    return Heightmap(heights, size, origin, str(p))
+        heights, maxval = _read_png(p, where)
+    _check_finite(heights, where)
+    with np.errstate(over="ignore", invalid="ignore"):
+        if maxval != 1.0:                      # same arithmetic as offset + scale * (v / max)
+            heights /= maxval
+        heights *= scale
+        heights += offset
+    if not np.isfinite(heights).all():
+        bad = ~np.isfinite(heights)
+        first = tuple(int(k) for k in np.argwhere(bad)[0])
+        raise TerrainError(f"{where}: heights = height_offset + height_scale * value"
+                           f"{'' if maxval == 1.0 else f' / {maxval:g}'} overflow float64 at "
+                           f"{int(bad.sum())} nodes, the first at index {first} (height_scale = "
+                           f"{scale:g}, height_offset = {offset:g}); use a smaller height_scale")
+    return Heightmap._adopt(heights, size, origin, str(p))
 
 
 def _read_png(p, where):
-    """The pixel array of a greyscale PNG and its full-scale value (255 or 65535)."""
+    """The heights of a greyscale PNG as a C-ordered float64 (nx, ny) array (raw pixel
+    values, image rows reversed and transposed) and its full-scale value (255 or 65535).
+    The size is checked against the memory available from the header, before decoding."""
     from PIL import Image  # Pillow is only needed for PNG heightmaps
+
+    width, height, depth, colour = _png_header(p, where)
+    if colour != 0:
+        raise TerrainError(f"{where}: {_PNG_COLOURS.get(colour, f'a colour type {colour} image')}; "
+                           "a heightmap PNG must be greyscale (mode L or I;16)")
+    _check_shape((width, height), where)
+    check_file_memory((width, height), where)
     try:
-        with Image.open(p) as img:
-            img.load()
-            fmt, mode = img.format, img.mode
-            arr = np.asarray(img) if mode in ("L", "I;16", "I;16B", "I;16L", "I") else None
+        with warnings.catch_warnings():
+            # the memory check above replaces Pillow's decompression-bomb guard
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            limit = Image.MAX_IMAGE_PIXELS
+            try:
+                if limit is not None and width * height > limit:
+                    Image.MAX_IMAGE_PIXELS = width * height
+                with Image.open(p) as img:
+                    fmt, mode = img.format, img.mode
+                    arr = None
+                    if fmt == "PNG" and mode in ("L", "I;16", "I;16B", "I;16L", "I"):
+                        img.load()
+                        arr = np.asarray(img)
+            finally:
+                Image.MAX_IMAGE_PIXELS = limit
     except Exception as exc:  # noqa: BLE001 - corrupt, truncated, not an image ...
         raise TerrainError(f"{where}: unreadable or corrupt PNG ({exc})") from None
     if fmt != "PNG":
@@ -188,11 +349,13 @@ def _read_png(p, where):
         desc = _BAD_MODES.get(mode, f"a mode {mode} image")
         raise TerrainError(f"{where}: {desc}; a heightmap PNG must be greyscale "
                            "(mode L or I;16)")
-    if mode == "L":
-        return arr, 255.0
-    if arr.size and (arr.min() < 0 or arr.max() > _MAX16):
+    if arr.ndim != 2:
+        _check_shape(arr.shape, where)
+    if mode != "L" and arr.size and (arr.min() < 0 or arr.max() > _MAX16):
         raise TerrainError(f"{where}: pixel values outside the 16-bit range 0..65535")
-    return arr, _MAX16
+    heights = np.empty((arr.shape[1], arr.shape[0]), dtype=np.float64)
+    heights[...] = arr[::-1, :].T
+    return heights, (255.0 if mode == "L" else _MAX16)
 
 
 def fd_weights(offsets, order=1) -> np.ndarray:
@@ -224,31 +387,58 @@ def fd_weights(offsets, order=1) -> np.ndarray:
     return c[:, m]
 
 
-def _axis_derivative(f, spacing, axis):
-    """d f / d(axis) on nodes: 5 nearest nodes (all of them when fewer than 5), Fornberg."""
-    f = np.moveaxis(f, axis, 0)
-    n = f.shape[0]
+def _axis_derivative(f, spacing, axis, out=None):
+    """d f / d(axis) on nodes of a 2-D ``f``: 5 nearest nodes (all of them when fewer than
+    5), Fornberg. Written into ``out`` (any float64 view of f's shape) in blocks of about
+    :data:`BLOCK` nodes, so that the temporaries stay small whatever the grid."""
+    if out is None:
+        out = np.empty(f.shape)
+    n = f.shape[axis]
     m = min(5, n)
     k = np.arange(n)
     rel = k - np.clip(k - 2, 0, n - m)     # the node's place in its stencil
-    out = np.empty_like(f)
+    other = f.shape[1 - axis]
     for r in np.unique(rel):
-        ks = k[rel == r]
+        ks = np.flatnonzero(rel == r)      # a contiguous run of nodes
+        a, b = int(ks[0]), int(ks[-1]) + 1
         w = fd_weights(np.arange(m) - r, 1) / spacing
-        acc = np.zeros((ks.size,) + f.shape[1:])
-        for q in range(m):
-            acc += w[q] * f[ks - r + q]
-        out[ks] = acc
-    return np.moveaxis(out, 0, axis)
+        if axis == 0:                      # blocks of whole rows
+            step = max(1, BLOCK // max(1, other))
+            for s0 in range(a, b, step):
+                s1 = min(b, s0 + step)
+                acc = out[s0:s1]
+                acc[...] = 0.0
+                for q in range(m):
+                    acc += w[q] * f[s0 - r + q:s1 - r + q]
+        else:                              # blocks of rows, the stencil along each row
+            step = max(1, BLOCK // max(1, b - a))
+            for s0 in range(0, other, step):
+                s1 = min(other, s0 + step)
+                acc = out[s0:s1, a:b]
+                acc[...] = 0.0
+                for q in range(m):
+                    acc += w[q] * f[s0:s1, a - r + q:b - r + q]
+    return out
 
 
-def node_data(hm: Heightmap) -> np.ndarray:
-    """(nx, ny, 4) float64: ``[h, dh/dx, dh/dy, d2h/dxdy]`` per node, per metre."""
+def node_data(hm: Heightmap, out=None) -> np.ndarray:
+    """(nx, ny, 4) float64: ``[h, dh/dx, dh/dy, d2h/dxdy]`` per node, per metre.
+
+    ``out``: an (nx, ny, 4) float64 array to write into (e.g. a terrain's rows of the
+    packed table); nothing else of the grid's size is allocated."""
     f = hm.heights
-    fx = _axis_derivative(f, hm.dx, 0)
-    fy = _axis_derivative(f, hm.dy, 1)
-    fxy = _axis_derivative(fy, hm.dx, 0)   # tensor product: x stencil on the y-derivative
-    return np.stack([f, fx, fy, fxy], axis=-1)
+    if out is None:
+        out = np.empty(f.shape + (4,))
+    if out.shape != f.shape + (4,) or out.dtype != np.float64:
+        raise TerrainError(f"terrain {hm.source!r}: node_data out must be float64 of shape "
+                           f"{f.shape + (4,)}, got {out.dtype} {out.shape}")
+    out[..., 0] = f
+    with np.errstate(over="ignore", invalid="ignore"):   # checked by terrain_set.check_precision
+        _axis_derivative(f, hm.dx, 0, out[..., 1])
+        _axis_derivative(f, hm.dy, 1, out[..., 2])
+        # tensor product: the x stencil on the y-derivative
+        _axis_derivative(out[..., 2], hm.dx, 0, out[..., 3])
+    return out
 
 
 def _basis(t):
@@ -329,13 +519,14 @@ def pack_terrains(heightmaps):
     hms = list(heightmaps)
     if not hms or not all(isinstance(hm, Heightmap) for hm in hms):
         raise TerrainError("pack_terrains needs a non-empty list of Heightmap objects")
-    blocks, meta, offset = [], [], 0
+    data = np.empty((sum(hm.heights.size for hm in hms), 4))
+    meta, offset = [], 0
     for hm in hms:
         nx, ny = hm.shape
-        blocks.append(node_data(hm).reshape(-1, 4))
+        node_data(hm, out=data[offset:offset + nx * ny].reshape(nx, ny, 4))
         meta.append([offset, nx, ny, hm.origin[0], hm.origin[1], hm.dx, hm.dy, hm.hmax])
         offset += nx * ny
-    return np.concatenate(blocks, axis=0), np.asarray(meta, dtype=np.float64)
+    return data, np.asarray(meta, dtype=np.float64)
 
 
 def evaluate_packed(data, meta, terrain_index, x, y):

@@ -25,6 +25,15 @@ Edges are smoothed with the C2 smootherstep over ``edge_width`` (centred on the 
 edge); ``edge_width`` and radii must be at least 2 grid spacings, or the bicubic
 interpolation would ring: a smaller value is a TerrainError. (Between nodes a smoothed
 step overshoots by about 4% of its height at 2 spacings, 1.6% at 3, 0.5% at 4.)
+
+Limits (TerrainError, with the figures, before the work starts): a grid of at most
+:data:`MAX_NODES` nodes; at most :data:`MAX_WORK` node evaluations, i.e. the sum over the
+bumps (slalom obstacles) of the grid nodes within their reach, or nodes x octaves drawn for
+``fractal``; at most :data:`MAX_EDGES` edges for ``steps``/``stairs`` (those before the
+terrain count: the staircase adds them up) and slalom obstacles on the terrain. The work is
+done in blocks of rows (small temporaries: about 8 bytes per node in all), and
+steps/stairs in O(nodes + edges); the heights are bit for bit those of the node-by-node
+formulas above.
 """
 
 from __future__ import annotations
@@ -35,13 +44,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .heightmap import Heightmap, TerrainError, _pair
+from .heightmap import BLOCK, Heightmap, TerrainError, _pair
 
 __all__ = ["GENERATORS", "GENERATOR_VERSION", "generate", "validate_params", "grid_shape"]
 
 GENERATOR_VERSION = "1"        # bump when any generator's output changes (cache key)
 DEFAULT_RESOLUTION = 0.1       # metres between nodes when neither resolution nor shape given
 MAX_NODES = 2**25
+#: most node evaluations of a generator's obstacles (bumps, slalom: the grid nodes within
+#: reach of each, summed), and of a fractal (nodes x octaves): a few seconds of set-up each
+MAX_WORK = 2**27
+#: most edges of steps and stairs (those before the terrain included) and slalom obstacles
+MAX_EDGES = 2**22
 
 
 @dataclass(frozen=True)
@@ -87,23 +101,28 @@ def _need(kind, name, value, spacing):
 
 
 def _perlin(px, py, perm, grads):
-    """2-D Perlin gradient noise at (px, py), lattice period 256; about [-0.71, 0.71]."""
+    """2-D Perlin gradient noise on the grid ``px`` (1-D, along the first axis) x ``py``
+    (1-D, along the second), lattice period 256; about [-0.71, 0.71]. Everything that
+    depends on one coordinate only is computed once per row or column (the same arithmetic
+    as point by point)."""
     fx, fy = np.floor(px), np.floor(py)
     tx, ty = px - fx, py - fy
     ix, iy = fx.astype(np.int64) & 255, fy.astype(np.int64) & 255
+    gx, gy = np.ascontiguousarray(grads[:, 0]), np.ascontiguousarray(grads[:, 1])
 
     def corner(cx, cy, ox, oy):
-        g = grads[perm[(perm[(ix + cx) & 255] + ((iy + cy) & 255)) & 255]]
-        return g[..., 0] * (tx - ox) + g[..., 1] * (ty - oy)
+        k = perm[(perm[(ix + cx) & 255][:, None] + ((iy + cy) & 255)[None, :]) & 255]
+        return gx[k] * (tx - ox)[:, None] + gy[k] * (ty - oy)[None, :]
 
-    u = tx * tx * tx * (10.0 + tx * (-15.0 + 6.0 * tx))
-    v = ty * ty * ty * (10.0 + ty * (-15.0 + 6.0 * ty))
-    n0 = corner(0, 0, 0, 0) + u * (corner(1, 0, 1, 0) - corner(0, 0, 0, 0))
-    n1 = corner(0, 1, 0, 1) + u * (corner(1, 1, 1, 1) - corner(0, 1, 0, 1))
+    u = (tx * tx * tx * (10.0 + tx * (-15.0 + 6.0 * tx)))[:, None]
+    v = (ty * ty * ty * (10.0 + ty * (-15.0 + 6.0 * ty)))[None, :]
+    c00, c01 = corner(0, 0, 0, 0), corner(0, 1, 0, 1)
+    n0 = c00 + u * (corner(1, 0, 1, 0) - c00)
+    n1 = c01 + u * (corner(1, 1, 1, 1) - c01)
     return n0 + v * (n1 - n0)
 
 
-def _fractal(X, Y, p, rng, g):
+def _fractal(p, rng, g):
     """fBm of Perlin noise, scaled so that max |h| on the grid is ``amplitude``."""
     tables = []
     for _ in range(12):
@@ -112,18 +131,51 @@ def _fractal(X, Y, p, rng, g):
         tables.append((perm, np.stack([np.cos(ang), np.sin(ang)], axis=-1),
                        rng.uniform(0.0, 256.0, 2)))
     _need("fractal", "wavelength", p["wavelength"], g.spacing)
-    f = np.zeros(X.shape)
-    for o in range(p["octaves"]):
-        lam = p["wavelength"] / 2.0**o
-        if lam < 2.0 * g.spacing:
-            break
-        perm, grads, off = tables[o]
-        f += p["roughness"]**o * _perlin(X / lam + off[0], Y / lam + off[1], perm, grads)
+    octaves = _fractal_octaves(p, g)
+    f = np.zeros((g.nx, g.ny))
+    step = max(1, BLOCK // g.ny)
+    for s0 in range(0, g.nx, step):        # blocks of rows: the noise's temporaries stay small
+        s1 = min(g.nx, s0 + step)
+        fb = f[s0:s1]
+        for o in range(octaves):
+            lam = p["wavelength"] / 2.0**o
+            perm, grads, off = tables[o]
+            fb += p["roughness"]**o * _perlin(g.xs[s0:s1] / lam + off[0], g.ys / lam + off[1],
+                                              perm, grads)
     m = np.abs(f).max()
-    return p["amplitude"] * f / m if m > 0 else f
+    if m > 0:
+        f *= p["amplitude"]          # amplitude * f / m, in place
+        f /= m
+    return f
 
 
-def _bumps(X, Y, p, rng, g):
+def _fractal_octaves(p, g):
+    """The octaves drawn: those of wavelength >= 2 grid spacings."""
+    n = 0
+    for o in range(p["octaves"]):
+        if p["wavelength"] / 2.0**o < 2.0 * g.spacing:
+            break
+        n += 1
+    return n
+
+
+def _check_work(kind, work, what, hint="use fewer or smaller obstacles, or a coarser resolution"):
+    """TerrainError when a generator would evaluate more than MAX_WORK node terms."""
+    if work > MAX_WORK:
+        raise TerrainError(
+            f"{kind}: {what} make {work:,.0f} node evaluations, more than the limit of "
+            f"{MAX_WORK:,} (it keeps the set-up to seconds; docs/TERRAIN.md); {hint}")
+
+
+def _boxes(g, cx, cy, reach):
+    """Index ranges ``(i0, i1, j0, j1)`` of the nodes within ``reach`` of each centre along
+    each axis (``cx - reach <= x < cx + reach``), and their node counts."""
+    i0, i1 = np.searchsorted(g.xs, cx - reach), np.searchsorted(g.xs, cx + reach)
+    j0, j1 = np.searchsorted(g.ys, cy - reach), np.searchsorted(g.ys, cy + reach)
+    return i0, i1, j0, j1, np.maximum(i1 - i0, 0) * np.maximum(j1 - j0, 0)
+
+
+def _bumps(p, rng, g):
     """Gaussian bumps ``height * exp(-(d/radius)^2)``, truncated at 6 radii (< 3e-16)."""
     n, r = p["count"], p["radius"]
     cx = g.x0 + g.Lx * rng.uniform(size=n)
@@ -134,57 +186,99 @@ def _bumps(X, Y, p, rng, g):
         signs = np.full(n, 1.0 if p["sign"] == "up" else -1.0)
     if n:
         _need("bumps", "radius", r, g.spacing)
-    H = np.zeros(X.shape)
-    for k in range(n):
-        _add(H, X, Y, g, cx[k], cy[k], 6.0 * r,
-             lambda d2, a=signs[k] * scale[k] * p["height"]: a * np.exp(-d2 / (r * r)))
+    H = np.zeros((g.nx, g.ny))
+    i0, i1, j0, j1, nodes = _boxes(g, cx, cy, 6.0 * r)
+    _check_work("bumps", float(nodes.sum()),
+                f"count = {n:,} bumps of radius = {r:g} m, each reaching up to "
+                f"{int(nodes.max(initial=0)):,} nodes (6 radii),")
+    for k in np.flatnonzero(nodes):
+        a = signs[k] * scale[k] * p["height"]
+        _add(H, g, cx[k], cy[k], (i0[k], i1[k], j0[k], j1[k]),
+             lambda d2, a=a: a * np.exp(-d2 / (r * r)))
     return H
 
 
-def _add(H, X, Y, g, cx, cy, reach, shape):
-    """``H += shape(d^2)`` on the nodes within ``reach`` of (cx, cy) along each axis."""
-    i0, i1 = np.searchsorted(g.xs, [cx - reach, cx + reach])
-    j0, j1 = np.searchsorted(g.ys, [cy - reach, cy + reach])
-    if i1 > i0 and j1 > j0:
-        sx, sy = X[i0:i1, j0:j1], Y[i0:i1, j0:j1]
-        H[i0:i1, j0:j1] += shape((sx - cx)**2 + (sy - cy)**2)
+def _add(H, g, cx, cy, box, shape):
+    """``H += shape(d^2)`` on the nodes of ``box`` (from :func:`_boxes`), in blocks of rows."""
+    i0, i1, j0, j1 = (int(v) for v in box)
+    dy2 = (g.ys[j0:j1] - cy)**2
+    step = max(1, BLOCK // (j1 - j0))
+    for s0 in range(i0, i1, step):
+        s1 = min(i1, s0 + step)
+        H[s0:s1, j0:j1] += shape((g.xs[s0:s1] - cx)[:, None]**2 + dy2)
 
 
-def _edges(start, step, w, g, count=0):
-    """Edge positions start + k*step that touch the terrain (all earlier ones included)."""
-    n = max(0, int(math.floor((g.x0 + g.Lx + 0.5 * w - start) / step)) + 1)
-    return start + step * np.arange(min(n, count) if count else n)
+def _n_edges(kind, start, step, w, g, count=0):
+    """How many edges start + k*step touch the terrain or lie before it (the staircase
+    accumulates them all); at most ``count`` when it is > 0. TerrainError beyond MAX_EDGES."""
+    n = max(0.0, math.floor((g.x0 + g.Lx + 0.5 * w - start) / step) + 1.0)
+    n = min(n, count) if count else n
+    if n > MAX_EDGES:
+        raise TerrainError(f"{kind}: {n:,.0f} edges from start_x = {start:g} m every {step:g} m "
+                           f"up to the terrain's end, more than the limit of {MAX_EDGES:,}; "
+                           "start nearer to the terrain or space the edges further apart")
+    return int(n)
 
 
-def _steps(X, Y, p, rng, g):
+def _edge_profile(xs, xe, d, w):
+    """``h = sum_k d_k smoothstep((xs - xe_k)/w + 0.5)``, added in the order of k from 0, in
+    O(nodes + edges): every edge's full steps (t >= 1) by one running sum (the same
+    additions, in the same order, as node by node), then each edge's transition nodes,
+    where 0 < t < 1 may hold, with exactly its arithmetic; adding ``d_k * 0`` changes nothing.
+    The edges ``xe`` must increase."""
+    h = np.zeros(xs.shape)
+    if xe.size == 0:
+        return h
+    # a margin for the rounding of t: nodes below lo_k surely have t <= 0, from hi_k on t >= 1
+    margin = 1e-9 * w + 8.0 * np.spacing(max(abs(float(xs[0])), abs(float(xs[-1])),
+                                             float(np.abs(xe).max())))
+    lo = np.searchsorted(xs, xe - 0.5 * w - margin, side="left")
+    hi = np.searchsorted(xs, xe + 0.5 * w + margin, side="right")
+    full = np.cumsum(np.concatenate([[0.0], d]))           # sequential, like node by node
+    h += full[np.searchsorted(hi, np.arange(xs.size), side="right")]
+    n = hi - lo
+    ks = np.flatnonzero(n > 0)
+    if ks.size:
+        n = n[ks]
+        kk = np.repeat(ks, n)
+        nodes = np.arange(int(n.sum())) + np.repeat(lo[ks] - (np.cumsum(n) - n), n)
+        np.add.at(h, nodes, d[kk] * _smoothstep((xs[nodes] - xe[kk]) / w + 0.5))   # in order of k
+    return h
+
+
+def _steps(p, rng, g):
     """Plateaus alternately at ``height`` and 0 (with jitter) along x, smoothed edges."""
     w, sp = p["edge_width"], p["spacing"]
     _need("steps", "edge_width", w, g.dx)
     if w > sp:
         raise TerrainError(f"steps: edge_width = {w:g} m must not exceed spacing = {sp:g} m")
-    xe = _edges(p["start_x"], sp, w, g)
+    n = _n_edges("steps", p["start_x"], sp, w, g)
+    xe = p["start_x"] + sp * np.arange(n)
     k = np.arange(xe.size)
     levels = p["height"] * ((k % 2 == 0) + p["jitter"] * rng.uniform(-1.0, 1.0, xe.size))
     jumps = np.diff(np.concatenate([[0.0], levels]))
-    h = np.zeros(g.xs.shape)
-    for xk, dk in zip(xe, jumps):
-        h += dk * _smoothstep((g.xs - xk) / w + 0.5)
-    return np.broadcast_to(h[:, None], X.shape).copy()
+    return _along_x(g, _edge_profile(g.xs, xe, jumps, w))
 
 
-def _stairs(X, Y, p, rng, g):
+def _along_x(g, h):
+    """The (nx, ny) grid of a profile ``h`` along x."""
+    out = np.empty((g.nx, g.ny))
+    out[...] = h[:, None]
+    return out
+
+
+def _stairs(p, rng, g):
     """A staircase rising along x by ``step_height`` every ``tread`` from ``start_x``."""
     w, tr = p["edge_width"], p["tread"]
     _need("stairs", "edge_width", w, g.dx)
     if w > tr:
         raise TerrainError(f"stairs: edge_width = {w:g} m must not exceed tread = {tr:g} m")
-    h = np.zeros(g.xs.shape)
-    for xk in _edges(p["start_x"], tr, w, g, p["count"]):
-        h += p["step_height"] * _smoothstep((g.xs - xk) / w + 0.5)
-    return np.broadcast_to(h[:, None], X.shape).copy()
+    n = _n_edges("stairs", p["start_x"], tr, w, g, p["count"])
+    xe = p["start_x"] + tr * np.arange(n)
+    return _along_x(g, _edge_profile(g.xs, xe, np.full(n, p["step_height"]), w))
 
 
-def _ramp(X, Y, p, rng, g):
+def _ramp(p, rng, g):
     """Flat, a ramp of ``length`` from ``start_x``, then a plateau; rounded corners."""
     w, length = p["edge_width"], p["length"]
     slope = math.tan(math.radians(p["angle"])) if p["slope"] is None else p["slope"]
@@ -193,10 +287,10 @@ def _ramp(X, Y, p, rng, g):
         raise TerrainError(f"ramp: edge_width = {w:g} m must not exceed length = {length:g} m")
     z = g.xs - p["start_x"]
     h = slope * (_smooth_ramp(z, w) - _smooth_ramp(z - length, w))
-    return np.broadcast_to(h[:, None], X.shape).copy()
+    return _along_x(g, h)
 
 
-def _slalom(X, Y, p, rng, g):
+def _slalom(p, rng, g):
     """Bumps ``height*(1 - smoothstep(d/radius))`` or rounded cones, alternately +-offset."""
     r, w, h0 = p["radius"], p["edge_width"], p["height"]
     _need("slalom", "radius", r, g.spacing)
@@ -209,10 +303,24 @@ def _slalom(X, Y, p, rng, g):
                         r + w)
     else:
         shape, reach = (lambda d2: h0 * (1.0 - _smoothstep(np.sqrt(d2) / r))), r
-    H = np.zeros(X.shape)
-    for k, xk in enumerate(_edges(p["start_x"], p["spacing"], 2.0 * reach, g, p["count"])):
-        _add(H, X, Y, g, xk, p["center_y"] + (p["offset"] if k % 2 == 0 else -p["offset"]),
-             reach, shape)
+    start, sp, count = p["start_x"], p["spacing"], p["count"]
+    n = max(0.0, math.floor((g.x0 + g.Lx + reach - start) / sp) + 1.0)   # obstacles up to the end
+    n = min(n, count) if count else n
+    # only the obstacles that reach the grid add anything: those from k0 on
+    k0 = min(n, max(0.0, math.floor((g.x0 - reach - start) / sp) - 1.0))
+    if n - k0 > MAX_EDGES:
+        raise TerrainError(f"slalom: spacing = {sp:g} m puts {n - k0:,.0f} obstacles on the terrain, "
+                           f"more than the limit of {MAX_EDGES:,}; space them further apart")
+    k = np.arange(int(k0), int(n))
+    xk = start + sp * k.astype(float)
+    yk = p["center_y"] + np.where(k % 2 == 0, p["offset"], -p["offset"])
+    i0, i1, j0, j1, nodes = _boxes(g, xk, yk, reach)
+    _check_work("slalom", float(nodes.sum()),
+                f"{int(np.count_nonzero(nodes)):,} obstacles of radius = {r:g} m, each reaching up "
+                f"to {int(nodes.max(initial=0)):,} nodes,")
+    H = np.zeros((g.nx, g.ny))
+    for q in np.flatnonzero(nodes):
+        _add(H, g, xk[q], yk[q], (i0[q], i1[q], j0[q], j1[q]), shape)
     return H
 
 
@@ -325,6 +433,14 @@ class _Grid:
     dy: float
 
     @property
+    def nx(self):
+        return self.xs.size
+
+    @property
+    def ny(self):
+        return self.ys.size
+
+    @property
     def spacing(self):
         """The coarser of the two node spacings."""
         return max(self.dx, self.dy)
@@ -350,6 +466,9 @@ def generate(kind, params=None, seed=0, size=(20.0, 20.0), resolution=None, shap
     nx, ny = grid_shape((Lx, Ly), resolution, shape, kind)
     dx, dy = Lx / (nx - 1), Ly / (ny - 1)
     g = _Grid(x0 + np.arange(nx) * dx, y0 + np.arange(ny) * dy, x0, y0, Lx, Ly, dx, dy)
-    X, Y = np.meshgrid(g.xs, g.ys, indexing="ij")
-    heights = GENERATORS[kind][0](X, Y, p, np.random.default_rng(int(seed)), g)
-    return Heightmap(heights, (Lx, Ly), (x0, y0), describe(kind, p, int(seed)))
+    if kind == "fractal":
+        _check_work("fractal", float(nx * ny * _fractal_octaves(p, g)),
+                    f"{nx:,} x {ny:,} nodes x {_fractal_octaves(p, g)} octaves",
+                    "use fewer octaves, a smaller terrain or a coarser resolution")
+    heights = GENERATORS[kind][0](p, np.random.default_rng(int(seed)), g)
+    return Heightmap._adopt(heights, (Lx, Ly), (x0, y0), describe(kind, p, int(seed)))
