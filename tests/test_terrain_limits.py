@@ -155,8 +155,7 @@ def test_loading_peak_memory_per_node(tmp_path):
     finally:
         tracemalloc.stop()
     assert load_peak < 10 * n and pack_peak < 44 * n, (load_peak / n, pack_peak / n)
-    ref = 1.0 + 2.0 * np.load(tmp_path / "m.npy")
-    assert np.array_equal(hm.heights, ref) and ts.data.shape == (n, 4)
+    assert np.array_equal(hm.heights, 1.0 + 2.0 * np.load(tmp_path / "m.npy")) and ts.data.shape == (n, 4)
 
 
 def _old_derivative(f, spacing, axis):
@@ -329,6 +328,41 @@ def test_a_batch_counts_its_terrains_before_generating_them(have, monkeypatch, t
     assert "64 distinct seeds" in msg and "601 x 201" in msg and "500.0 MiB" in msg, msg
     need = memory.estimate_bytes(64, 20) + 64 * 601 * 201 * memory.TERRAIN_BYTES_PER_NODE
     assert memory.format_bytes(need) in msg
+
+
+def test_sweep_chunk_with_more_terrains_than_the_first_gets_a_larger_simulator(monkeypatch):
+    """A later chunk with more terrains than the first ended the sweep ("reload: the terrains need")."""
+    from types import SimpleNamespace as NS
+    from taichi_vehicle.sweep.executors import SimCache
+
+    def batch(pv):
+        n = len(set(pv["ground.seed"]))
+        return NS(terrain=NS(data=np.zeros((n, 4)), tiles=np.zeros(n)))
+
+    class Sim:                      # the parts of a Simulator SimCache uses
+        made = []
+
+        def __init__(self, scene, n_vehicles, per_vehicle):
+            self.batch = batch(per_vehicle)
+            n = self.batch.terrain.tiles.size
+            self.terrain = NS(capacity=n, tile_capacity=n)
+            Sim.made.append(n)
+
+        compile = lambda self: None  # noqa: E731
+
+        def reload(self, per_vehicle, scene):
+            self.batch = batch(per_vehicle)
+            if self.batch.terrain.tiles.size > self.terrain.capacity or per_vehicle.get("bad"):
+                raise tv.SceneError("reload: ...")
+
+    monkeypatch.setattr("taichi_vehicle.simulator.Simulator", Sim)
+    cache, sc = SimCache(), tv.load_scene("rough_terrain")
+    first, _ = cache.get(sc, 2, {"ground.seed": [0, 0]})
+    second, _ = cache.get(sc, 2, {"ground.seed": [0, 1]})
+    assert Sim.made == [1, 2] and second is not first
+    assert cache.get(sc, 2, {"ground.seed": [3, 3]})[0] is second and Sim.made == [1, 2]
+    with pytest.raises(tv.SceneError):                # any other refusal is not hidden
+        cache.get(sc, 2, {"ground.seed": [3, 3], "bad": True})
 
 
 # ------------------------------------------------------------ 6. the bounded terrain cache

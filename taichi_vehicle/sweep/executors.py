@@ -19,7 +19,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-from ..scene import Scene, validate
+from ..scene import Scene, SceneError, validate
 from .metrics import Reducer
 from .plan import SLICE_FRAMES, Plan, compile_key
 from .spec import SweepError
@@ -42,8 +42,16 @@ class SimCache:
         sim = self.sims.get(key)
         if sim is not None:
             self.sims.move_to_end(key)
-            sim.reload(per_vehicle=per_vehicle, scene=scene)
-            return sim, 0.0
+            try:
+                sim.reload(per_vehicle=per_vehicle, scene=scene)
+                return sim, 0.0
+            except SceneError:
+                if not _terrains_outgrew(sim):
+                    raise
+                # this chunk has more terrain nodes than the chunk the Simulator was made
+                # for (its fields are sized then): a new one, sized for this chunk
+                del self.sims[key]
+                sim = None
         t = time.perf_counter()
         sim = Simulator(scene, n_vehicles=batch, per_vehicle=per_vehicle)
         sim.compile()
@@ -51,6 +59,15 @@ class SimCache:
         while len(self.sims) > self.most:
             self.sims.popitem(last=False)
         return sim, time.perf_counter() - t
+
+
+def _terrains_outgrew(sim) -> bool:
+    """Whether a failed ``reload`` failed because the new batch's terrains need more grid
+    nodes (or tiles) than the Simulator's terrain fields hold (``reload`` has then already
+    taken the new batch)."""
+    field, terrain = getattr(sim, "terrain", None), getattr(sim.batch, "terrain", None)
+    return field is not None and terrain is not None and (
+        terrain.data.shape[0] > field.capacity or terrain.tiles.shape[0] > field.tile_capacity)
 
 
 def _pad(per_vehicle: dict, n: int, batch: int) -> dict:
