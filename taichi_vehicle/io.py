@@ -24,12 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import OutputError
+
 MANIFEST = ".taichi-vehicle-manifest.json"
 _TMP_PREFIX = ".tv-tmp."          # temporary files: .tv-tmp.<name>.<random><suffix>
 
 
-class OutputError(OSError):
-    """An output folder or file that cannot be written; the message names it."""
 
 
 def _umask_mode() -> int:

@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import os
 
+from .errors import MemoryLimitError
 
-class MemoryLimitError(ValueError):
-    """A batch that would not fit in the memory available; the message gives both."""
+
 
 
 #: peak bytes per terrain grid node, from reading or generating it to the Simulator's field

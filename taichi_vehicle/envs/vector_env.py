@@ -33,6 +33,7 @@ import gymnasium as gym
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
+from ..errors import suggest
 from .tasks import FLIP_COS, get_task
 
 ACTION_LOW = np.array([-1.0, 0.0, -1.0], dtype=np.float32)     # throttle, brake, steer
@@ -442,7 +443,6 @@ class VehicleVectorEnv(VectorEnv):
         if not isinstance(options, Mapping):
             raise ValueError(f"options = {options!r}: expected a dict (or None), e.g. "
                              f"{{'reset_mask': mask, {self.ground_keys[0] if self.ground_keys else 'ground.params.X'!r}: values}}")
-        from taichi_vehicle.schema import _suggest
 
         B = self.num_envs
         mask = None
@@ -463,10 +463,10 @@ class VehicleVectorEnv(VectorEnv):
                 names = [k[len("ground.params."):] for k in self.ground_keys]
                 kind = self.scene["ground.kind"]
                 if isinstance(key, str) and key.startswith("ground.params."):
-                    hint = (f"unknown key {key} for kind {kind!r}{_suggest(key[len('ground.params.'):], names)}; "
+                    hint = (f"unknown key {key} for kind {kind!r}{suggest(key[len('ground.params.'):], names)}; "
                             f"its parameters are {', '.join(names) or 'none'}")
                 else:
-                    hint = f"unknown key {key!r}{_suggest(str(key), ['reset_mask', *self.ground_keys])}"
+                    hint = f"unknown key {key!r}{suggest(str(key), ['reset_mask', *self.ground_keys])}"
                 raise ValueError(f"options: {hint}. Accepted: 'reset_mask' and the ground parameters "
                                  f"{self.ground_keys} (a number, {B} numbers, or None to draw them at "
                                  f"random again); other scene values are set when the env is built "

@@ -6,8 +6,7 @@ from __future__ import annotations
 import math
 
 
-class GroundExpressionError(ValueError):
-    """A ground expression that is malformed or uses something not allowed."""
+from ..errors import GroundExpressionError  # noqa: F401 (raised by the ground's checks)
 
 
 def _short(text: str, n: int) -> str:

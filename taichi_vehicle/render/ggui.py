@@ -17,14 +17,14 @@ import warnings
 import numpy as np
 import taichi as ti
 
+from ..errors import GGUIUnavailable
+
 from .common import BODY, GRID, SKY, View, line_colors, valid_vehicles
 
 # GGUI's vertex layout (taichi/ui/staging_buffer.py): position 3, normal 3, texture 2, colour 4
 VBO_STRIDE = 12
 
 
-class GGUIUnavailable(RuntimeError):
-    """GGUI cannot open a window here (usually: no Vulkan driver)."""
 
 
 def open_window(size):

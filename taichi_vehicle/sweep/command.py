@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from ..cli import add_common, prepare
-from ..scene import _suggest
+from ..errors import suggest
 from .metrics import default_cross_x_text
 from .plan import estimate_text, make_plan
 from .runner import run_sweep
@@ -64,7 +64,7 @@ def main(args) -> int:
         spec.chunk = old["chunk"]                      # resuming: keep the folder's chunking
     plan = make_plan(scene, spec, arch=args.arch)
     if spec.metric not in plan.metrics:
-        raise SweepError(f"--metric {spec.metric}: unknown{_suggest(spec.metric, plan.metrics)}; "
+        raise SweepError(f"--metric {spec.metric}: unknown{suggest(spec.metric, plan.metrics)}; "
                          f"metrics: {', '.join(plan.metrics)}")
     stem = Path(scene.source).stem
     steps = sum(plan.vehicle_steps(c) for c in plan.chunks)

@@ -21,11 +21,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..scene import SCHEMA, Key, Scene, SceneError, _set_dotted, _suggest, check_value, validate
+from ..errors import SweepError, suggest
+
+from ..scene import SCHEMA, Key, Scene, SceneError, _set_dotted, check_value, validate
 
 
-class SweepError(SceneError):
-    """A sweep specification, option or output folder that cannot be used."""
 
 
 SWEEP_KEYS = {
@@ -82,7 +82,7 @@ def resolve_key(scene: Scene, name: str, where: str = "--vary") -> KeyInfo:
             text, component = head, _COMPONENTS[last]
     keys = valid_keys(scene)
     if text not in keys:
-        raise SweepError(f"{where} {name}: unknown key{_suggest(text, keys)}; keys that can be "
+        raise SweepError(f"{where} {name}: unknown key{suggest(text, keys)}; keys that can be "
                          f"varied: {', '.join(k for k in keys if k not in _REFUSED)}")
     if text in _REFUSED:
         raise SweepError(f"{where} {name}: cannot be varied ({_REFUSED[text]})")
@@ -397,7 +397,7 @@ def resolve_spec(scene: Scene, vary: list | None = None, samples=None, seed=None
     src = f"{scene.source}: [sweep]"
     for k in table:
         if k not in SWEEP_KEYS:
-            raise SweepError(f"{src}: unknown key sweep.{k}{_suggest(k, SWEEP_KEYS)}; keys of "
+            raise SweepError(f"{src}: unknown key sweep.{k}{suggest(k, SWEEP_KEYS)}; keys of "
                              f"[sweep] are {', '.join(SWEEP_KEYS)}")
     pick = lambda cli, k, default: cli if cli is not None else table.get(k, default)  # noqa: E731
     samples = pick(samples, "samples", None)
@@ -407,7 +407,7 @@ def resolve_spec(scene: Scene, vary: list | None = None, samples=None, seed=None
     sampler = pick(sampler, "sampler", "random")
     if sampler not in SAMPLERS:
         raise SweepError(f"sampler = {sampler!r}: must be one of {', '.join(SAMPLERS)}"
-                         f"{_suggest(str(sampler), SAMPLERS)}")
+                         f"{suggest(str(sampler), SAMPLERS)}")
     chunk_given = chunk is not None or "chunk" in table
     chunk = _int_option(pick(chunk, "chunk", DEFAULT_CHUNK), "chunk", 1, MAX_CHUNK)
     cross = parse_cross_x(pick(cross_x, "cross_x", "auto"),

@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import memory as _memory
+from ..errors import TerrainError, TerrainMemoryError
 
 __all__ = ["TerrainError", "TerrainMemoryError", "Heightmap", "load_heightmap", "file_shape",
            "fd_weights", "node_data", "evaluate", "sample_function", "pack_terrains",
@@ -50,12 +51,6 @@ _BAD_MODES = {"RGB": "an RGB image", "RGBA": "an RGBA image", "P": "a palette (m
               "1": "a 1-bit (mode 1) image", "CMYK": "a CMYK image", "F": "a float (mode F) image"}
 
 
-class TerrainError(ValueError):
-    """A bad terrain: file, array, parameters or grid (the message names which)."""
-
-
-class TerrainMemoryError(TerrainError, _memory.MemoryLimitError):
-    """A terrain that would not fit in the memory available (the message gives both)."""
 
 
 #: elements per temporary array of the blocked loops (node data, tile bounds, generators)

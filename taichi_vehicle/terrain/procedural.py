@@ -38,12 +38,12 @@ formulas above.
 
 from __future__ import annotations
 
-import difflib
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import suggest
 from .heightmap import BLOCK, Heightmap, TerrainError, _pair
 
 __all__ = ["GENERATORS", "GENERATOR_VERSION", "generate", "validate_params", "grid_shape"]
@@ -349,12 +349,6 @@ _FUNCS = {"fractal": _fractal, "bumps": _bumps, "steps": _steps, "stairs": _stai
 GENERATORS = {k: (_FUNCS[k], {n: d for n, (d, _) in specs.items()}) for k, specs in _SPECS.items()}
 
 
-def _suggest(name, options):
-    """' (did you mean 'x'?)' for the closest of ``options``, or ''."""
-    close = difflib.get_close_matches(str(name), list(options), n=1)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
-
 def validate_params(kind, params=None) -> dict:
     """The parameters of ``kind`` with defaults filled in and numbers normalised.
 
@@ -362,7 +356,7 @@ def validate_params(kind, params=None) -> dict:
     a wrong type or a value out of range (naming the parameter and its range).
     """
     if kind not in _SPECS:
-        raise TerrainError(f"unknown terrain kind {kind!r}{_suggest(kind, _SPECS)}; known: "
+        raise TerrainError(f"unknown terrain kind {kind!r}{suggest(kind, _SPECS)}; known: "
                            + ", ".join(_SPECS))
     params = {} if params is None else params
     if not isinstance(params, dict):
@@ -370,7 +364,7 @@ def validate_params(kind, params=None) -> dict:
     specs = _SPECS[kind]
     for name in params:
         if name not in specs:
-            raise TerrainError(f"{kind}: unknown parameter {name!r}{_suggest(name, specs)}; "
+            raise TerrainError(f"{kind}: unknown parameter {name!r}{suggest(name, specs)}; "
                                "known: " + ", ".join(specs))
     if kind == "ramp" and params.get("slope") is not None and "angle" in params:
         raise TerrainError("ramp: give angle or slope, not both")
@@ -380,7 +374,7 @@ def validate_params(kind, params=None) -> dict:
         bad = f"{kind}: {name} must be {spec.text()}"
         if spec.type == "choice":
             if value not in spec.choices:
-                raise TerrainError(f"{bad}, got {value!r}{_suggest(value, spec.choices)}")
+                raise TerrainError(f"{bad}, got {value!r}{suggest(value, spec.choices)}")
         elif value is None and spec.type == "float?":
             pass
         else:

@@ -13,7 +13,7 @@ import numpy as np
 import taichi as ti
 
 from .builder import Batch
-from .schema import _suggest
+from .errors import suggest
 
 _NP = {ti.f32: np.float32, ti.f64: np.float64, ti.i32: np.int32, ti.i64: np.int64}
 
@@ -377,7 +377,7 @@ class Control:
         batch's number of knots, ``n_knots`` (fewer are padded by repeating the last knot,
         which changes nothing). Values are clipped to the control's range."""
         if name not in self.NAMES:
-            raise ValueError(f"set_schedule: unknown control {name!r}{_suggest(str(name), self.NAMES)}; "
+            raise ValueError(f"set_schedule: unknown control {name!r}{suggest(str(name), self.NAMES)}; "
                              f"controls are {', '.join(self.NAMES)}")
         i = self.NAMES.index(name)
         B, K = self.lanes.n_vehicles, self.n_knots

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import suggest
 from .scene import SCHEMA, Key, Scene, SceneError
 
 N_WHEELS = 4
@@ -184,8 +185,7 @@ def resolve_values(scene: Scene, n: int, per_vehicle: dict | None) -> dict:
         out[key] = arr
     if per_vehicle:
         k = next(iter(per_vehicle))
-        from .scene import _suggest
-        raise SceneError(f"per-vehicle key {k!r} cannot vary per vehicle{_suggest(k, allowed)}; "
+        raise SceneError(f"per-vehicle key {k!r} cannot vary per vehicle{suggest(k, allowed)}; "
                          f"keys that can: {', '.join(allowed)}")
     return out
 

@@ -20,7 +20,8 @@ from .limits import check_dt_resolves, check_positions_resolve, check_records_me
 from .memory import check_batch_memory
 from .record import Records
 from .scene import Scene, SceneError
-from .schema import MAX_KNOTS, _suggest as suggest
+from .errors import suggest
+from .schema import MAX_KNOTS
 from .step_kernel import RECORD_COLUMNS, RECORDS, StepKernel
 from .spoke_fields import SpokeFields
 from .terrain_field import TerrainField

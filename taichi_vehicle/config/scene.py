@@ -15,7 +15,7 @@ from pathlib import Path
 
 from .ground import BUNDLED, GroundExpressionError, parse_ground
 from .schema import (NONNEG, POS, SCHEMA, SECTIONS, TERRAIN_GENERATORS, Key, SceneError, _check_number,  # noqa: F401
-                     _suggest, check_value)
+                     suggest, check_value)
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 
@@ -92,7 +92,7 @@ def validate(raw: dict, source: str = "<scene>") -> Scene:
         raise SceneError(f"{source}: a scene is a table of sections")
     for sec in raw:
         if sec not in SECTIONS:
-            raise SceneError(f"{source}: unknown section [{sec}]{_suggest(sec, SECTIONS)}; "
+            raise SceneError(f"{source}: unknown section [{sec}]{suggest(sec, SECTIONS)}; "
                              f"sections are {', '.join(SECTIONS)}")
     values: dict = {}
     for sec, keys in SCHEMA.items():
@@ -102,7 +102,7 @@ def validate(raw: dict, source: str = "<scene>") -> Scene:
         allowed = list(keys) + (["params", "terrain_params"] if sec == "ground" else [])
         for k in given:
             if k not in allowed:
-                raise SceneError(f"{source}: unknown key {sec}.{k}{_suggest(k, allowed)}; "
+                raise SceneError(f"{source}: unknown key {sec}.{k}{suggest(k, allowed)}; "
                                  f"keys of [{sec}] are {', '.join(allowed)}")
         values[sec] = {k: (None if given.get(k) is None and spec.default is None
                            else check_value(given.get(k, spec.default), spec, f"{source}: {sec}.{k}"))
@@ -126,7 +126,7 @@ def validate(raw: dict, source: str = "<scene>") -> Scene:
         for p in params_in:
             if p not in defaults:
                 raise SceneError(f"{source}: unknown key ground.params.{p} for kind {g['kind']!r}"
-                                 f"{_suggest(p, defaults)}; its parameters are "
+                                 f"{suggest(p, defaults)}; its parameters are "
                                  f"{', '.join(defaults) or 'none'}")
     params = dict(defaults)
     for p, v in params_in.items():
@@ -260,7 +260,7 @@ def _set_dotted(raw: dict, dotted: str, value, where: str):
         raise SceneError(f"{where}: '{dotted}' is not a dotted key like ground.friction")
     sec = parts[0]
     if sec not in SECTIONS:
-        raise SceneError(f"{where}: unknown section '{sec}' in '{dotted}'{_suggest(sec, SECTIONS)}")
+        raise SceneError(f"{where}: unknown section '{sec}' in '{dotted}'{suggest(sec, SECTIONS)}")
     node = raw.setdefault(sec, {})
     for p in parts[1:-1]:
         node = node.setdefault(p, {})
@@ -284,9 +284,9 @@ def resolve_scene_path(name: str | Path | None) -> Path:
     bundled = sorted(q.stem for q in SCENES_DIR.glob("*.toml"))
     if p.is_dir():
         raise SceneError(f"scene '{name}' is a folder, not a scene file; give a .toml file or a "
-                         f"bundled scene ({', '.join(bundled)}){_suggest(str(p.name), bundled)}")
+                         f"bundled scene ({', '.join(bundled)}){suggest(str(p.name), bundled)}")
     raise SceneError(f"scene '{name}' not found: not a file, nor a bundled scene "
-                     f"({', '.join(bundled)}){_suggest(str(p.stem), bundled)}")
+                     f"({', '.join(bundled)}){suggest(str(p.stem), bundled)}")
 
 
 def load_scene(path: str | Path | None = None, overrides: dict | list | None = None) -> Scene:

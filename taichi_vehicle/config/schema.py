@@ -3,9 +3,10 @@ may vary it per vehicle; and the checks of single values (:func:`check_value`)."
 
 from __future__ import annotations
 
-import difflib
 import math
 from dataclasses import dataclass
+
+from .errors import SceneError, suggest  # noqa: F401 (SceneError: raised by the checks, imported from here)
 
 from .ground import BUNDLED
 from .integrators import INTEGRATORS
@@ -14,8 +15,6 @@ from .terrain.procedural import GENERATORS
 TERRAIN_GENERATORS = tuple(GENERATORS)
 
 
-class SceneError(ValueError):
-    """A scene file or override that is invalid; the message names file and key."""
 
 
 @dataclass(frozen=True)
@@ -171,11 +170,6 @@ SCHEMA: dict[str, dict[str, Key]] = {
 SECTIONS = tuple(SCHEMA) + ("sweep",)
 
 
-def _suggest(name: str, options) -> str:
-    hint = difflib.get_close_matches(name, list(options), n=1, cutoff=0.5)
-    return f" (did you mean '{hint[0]}'?)" if hint else ""
-
-
 def _check_number(v, spec: Key, where: str, integer: bool = False):
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise SceneError(f"{where} = {v!r}: expected a {'whole number' if integer else 'number'}, "
@@ -206,7 +200,7 @@ def check_value(v, spec: Key, where: str):
         if not isinstance(v, str):
             raise SceneError(f"{where} = {v!r}: expected a string, {spec.range_text() if spec.choices else ''}")
         if spec.choices and v not in spec.choices:
-            raise SceneError(f"{where} = {v!r}: must be {spec.range_text()}{_suggest(v, spec.choices)}")
+            raise SceneError(f"{where} = {v!r}: must be {spec.range_text()}{suggest(v, spec.choices)}")
         return v
     if k == "vec2":
         if not isinstance(v, (list, tuple)) or len(v) != 2:
@@ -246,7 +240,7 @@ def _check_schedule(v: dict, spec: Key, where: str) -> dict:
     values within the key's range."""
     extra = sorted(set(v) - {"t", "value"})
     if extra:
-        raise SceneError(f"{where}: unknown key {extra[0]!r} in a schedule{_suggest(extra[0], ['t', 'value'])}; "
+        raise SceneError(f"{where}: unknown key {extra[0]!r} in a schedule{suggest(extra[0], ['t', 'value'])}; "
                          f"a schedule is {{t = [times, s], value = [values]}}")
     if "t" not in v or "value" not in v:
         raise SceneError(f"{where}: a schedule needs both t = [...] and value = [...]")

@@ -12,12 +12,12 @@ import os
 import platform
 import sys
 
+from .errors import BackendError
+
 ARCHS = ("cpu", "cuda", "vulkan")
 _STATE = {"requested": None, "threads": None}
 
 
-class BackendError(ValueError):
-    """A backend, precision or thread count that cannot be used; the message says why."""
 
 
 def cpu_model() -> str:
