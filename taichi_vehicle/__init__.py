@@ -16,12 +16,15 @@ command line's ``--help`` do not import Taichi.
 import importlib
 
 _EXPORTS = {
-    "Batch": "builder", "build_batch": "builder",
-    "Control": "fields", "Model": "fields", "State": "fields",
-    "Records": "record",
-    "init": "runtime", "runtime_info": "runtime", "BackendError": "runtime",
-    "Scene": "scene", "SceneError": "scene", "load_scene": "scene",
-    "Simulator": "simulator",
+    "Batch": "model.build", "build_batch": "model.build",
+    "Control": "sim.fields", "Model": "sim.fields", "State": "sim.fields",
+    "Records": "sim.record",
+    "init": "sim.runtime", "runtime_info": "sim.runtime",
+    "Scene": "config.scene", "load_scene": "config.scene",
+    "Simulator": "sim.simulator",
+    "SceneError": "errors", "BackendError": "errors", "MemoryLimitError": "errors",
+    "GroundExpressionError": "errors", "TerrainError": "errors", "OutputError": "errors",
+    "SweepError": "errors",
 }
 
 __all__ = sorted(_EXPORTS)

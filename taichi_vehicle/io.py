@@ -63,10 +63,10 @@ def save_npz(path, **arrays) -> None:
 
 def save_json(path, obj) -> None:
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(obj, indent=2, default=_json_default) + "\n")
+        tmp.write_text(json.dumps(obj, indent=2, default=json_default) + "\n")
 
 
-def _json_default(o):
+def json_default(o):
     """JSON for NumPy arrays and scalars, and tuples."""
     if isinstance(o, np.ndarray):
         return o.tolist()

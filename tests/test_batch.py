@@ -74,7 +74,7 @@ def test_lane_widths_give_the_same_bits(name):
 def test_default_lanes_follow_the_batch():
     import taichi as ti
 
-    from taichi_vehicle.simulator import default_lanes
+    from taichi_vehicle.sim.simulator import default_lanes
     assert default_lanes(1, ti.f32, threads=2) == 1
     assert default_lanes(3, ti.f32, threads=2) == 1
     assert default_lanes(4, ti.f32, threads=2) == 2

@@ -3,7 +3,6 @@ report formatting and argument parsing, on small synthetic result documents. Fas
 ``test_tiny_run_with_another_scheme_and_dt`` and ``test_tiny_heightmap_run`` compile kernels
 (B = 16, a few steps)."""
 
-import argparse
 import io
 import json
 import subprocess
@@ -159,14 +158,6 @@ def test_argument_parsing_and_config():
     c = bench.config(bench.parse_args([]))
     assert c["sizes"] == list(bench.SIZES) and c["repeats"] == 5 and c["numpy_fp"] == [64, 32]
     assert c["fp"] == [32, 64] and c["impls"] == ["numpy", "taichi"]
-
-
-def test_cli_bench_subcommand_uses_the_same_options():
-    from taichi_vehicle import benchcmd
-    p = argparse.ArgumentParser()
-    benchcmd.add_arguments(p)
-    a = p.parse_args(["--quick", "--no-cli", "--json", "x.json"])
-    assert a.quick and a.no_cli and a.json_out == "x.json" and not getattr(a, "_bench_error", None)
 
 
 def test_workers_and_flops():

@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from taichi_vehicle import cli
-from taichi_vehicle.scene import SCENES_DIR
+from taichi_vehicle.cli import app as cli
+from taichi_vehicle.config.scene import SCENES_DIR
 
 # the sweep scenes (a [sweep] table) run with `taichi-vehicle sweep`: tests/test_sweep.py
 BUNDLED = sorted(p.stem for p in SCENES_DIR.glob("*.toml") if "[sweep]" not in p.read_text())
@@ -44,7 +44,7 @@ def test_console_script_default_scene_f32(tmp_path):
 
 
 def test_ctrl_c_writes_what_was_computed(tmp_path, monkeypatch):
-    from taichi_vehicle.simulator import Simulator
+    from taichi_vehicle.sim.simulator import Simulator
     real = Simulator.advance
     calls = {"n": 0}
 

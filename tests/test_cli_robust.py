@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from taichi_vehicle import cli
+from taichi_vehicle.cli import app as cli
 
 SHORT = ["--set", "run.duration=0.06", "--quiet"]
 
@@ -23,7 +23,7 @@ def run_cli(*args, env=None):
 def test_out_naming_a_file_fails_before_stepping(tmp_path, capsys, monkeypatch):
     f = tmp_path / "results.txt"
     f.write_text("keep me")
-    from taichi_vehicle.simulator import Simulator
+    from taichi_vehicle.sim.simulator import Simulator
     monkeypatch.setattr(Simulator, "__init__", lambda *a, **k: pytest.fail("simulator built"))
     assert cli.main(["run", "plain_ground", "--out", str(f), *SHORT]) == 2
     err = capsys.readouterr().err
@@ -148,7 +148,7 @@ def test_help_is_fast_plain_and_lists_the_scenes():
     assert r.returncode == 0 and "``" not in r.stdout and "[Taichi]" not in r.stdout + r.stderr
     r = run_cli("run", "--help")
     assert "bundled scenes:" in r.stdout and "cosine_wave" in r.stdout and "braking" in r.stdout
-    code = "import sys, taichi_vehicle.cli as c\ntry:\n    c.main(['--help'])\nexcept SystemExit:\n    pass\nprint('taichi' in sys.modules)"
+    code = "import sys, taichi_vehicle.cli.app as c\ntry:\n    c.main(['--help'])\nexcept SystemExit:\n    pass\nprint('taichi' in sys.modules)"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.stdout.strip().endswith("False"), r.stdout
 
@@ -199,7 +199,7 @@ def test_trajectory_has_pose_angular_velocity_and_contacts(tmp_path):
 
 
 def test_speed_plot_is_against_seconds_and_marks_divergence(tmp_path):
-    from taichi_vehicle.plots import speed_plot
+    from taichi_vehicle.analysis.plots import speed_plot
     t = np.linspace(0.0, 2.0, 101)
     speed = np.vstack([np.sin(t), np.where(t < 1.2, t, np.nan)]).T
     fig = speed_plot(tmp_path / "s.png", speed, t, diverged_t=np.array([np.nan, 1.2]))

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import taichi as ti
 
-from taichi_vehicle.lanes import vec3
-from taichi_vehicle.passes.eval_ground_contacts import contact_force
+from taichi_vehicle.sim.lanes import vec3
+from taichi_vehicle.sim.passes.eval_ground_contacts import contact_force
 
 
 def _contact(f64, u, depth, c):

@@ -76,8 +76,8 @@ def test_motor_limit_holds_wheel_speed(f64):
 
 
 def test_schedules_are_piecewise_linear(f64):
-    from taichi_vehicle.lanes import load_rows
-    from taichi_vehicle.passes.eval_controls import schedule_value
+    from taichi_vehicle.sim.lanes import load_rows
+    from taichi_vehicle.sim.passes.eval_controls import schedule_value
     T = np.array([0.0, 1.0, 1.0, 3.0])
     V = np.array([0.0, 1.0, -0.5, 0.5])
     tq = np.array([-1.0, 0.0, 0.25, 0.999, 1.0, 1.001, 2.0, 3.0, 4.0])
@@ -113,7 +113,7 @@ def test_bad_control_inputs_give_clear_errors_or_documented_clips(f64):
 
 
 def test_schedule_keys_are_checked(tmp_path):
-    from taichi_vehicle.scene import SceneError
+    from taichi_vehicle.config.scene import SceneError
     with pytest.raises(SceneError, match="times must not decrease"):
         scene("plain_ground", control__steer={"t": [0.0, 1.0, 0.5], "value": [0.0, 0.5, 0.5]})
     with pytest.raises(SceneError, match=r"control.brake.value\[1\].*out of range"):

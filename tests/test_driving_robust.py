@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import taichi_vehicle as tv
-from taichi_vehicle import cli
+from taichi_vehicle.cli import app as cli
 from taichi_vehicle.sweep import resolve_spec
 
 

@@ -22,7 +22,7 @@ import gymnasium as gym
 
 import taichi_vehicle as tv
 from taichi_vehicle.envs import ENV_IDS, TASKS, VehicleEnv, VehicleVectorEnv
-from taichi_vehicle.schema import SceneError
+from taichi_vehicle.config.schema import SceneError
 
 
 @pytest.fixture(scope="module")

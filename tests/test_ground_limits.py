@@ -15,7 +15,7 @@ import taichi_vehicle as tv
 from taichi_vehicle.ground import GroundExpressionError, ground_module, numpy_function, parse_ground
 from taichi_vehicle.ground import compile as gcompile
 from taichi_vehicle.ground import expr as gexpr
-from taichi_vehicle.scene import SceneError, validate
+from taichi_vehicle.config.scene import SceneError, validate
 
 
 def refused(H, *words, params=()):
@@ -160,7 +160,7 @@ def test_empty_expression_is_refused_not_taken_for_the_plane():
 
 
 def test_command_line_reports_a_bad_ground_without_a_traceback(tmp_path, capsys):
-    from taichi_vehicle.cli import main
+    from taichi_vehicle.cli.app import main
     path = tmp_path / "bad.toml"
     path.write_text('[ground]\nH = "z - 1/(x-x)"\n')
     assert main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 2

@@ -8,12 +8,12 @@ import pytest
 import taichi as ti
 
 import taichi_vehicle as tv
-from taichi_vehicle.builder import build_batch
-from taichi_vehicle.fields import Lanes
-from taichi_vehicle.lanes import load_rows
-from taichi_vehicle.passes.sample_heightmap import sample_heightmap
+from taichi_vehicle.model.build import build_batch
+from taichi_vehicle.sim.fields import Lanes
+from taichi_vehicle.sim.lanes import load_rows
+from taichi_vehicle.sim.passes.sample_heightmap import sample_heightmap
 from taichi_vehicle.terrain import Heightmap, TerrainSet, sample_function
-from taichi_vehicle.terrain_field import TerrainField
+from taichi_vehicle.sim.terrain_field import TerrainField
 
 from helpers import bicubic_polynomial
 

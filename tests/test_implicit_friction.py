@@ -1,5 +1,5 @@
 """The implicit friction of ``run.integrator = "implicit_friction"`` and
-``"implicit_spokes_friction"`` (taichi_vehicle/passes/solve_friction.py): the kernel against
+``"implicit_spokes_friction"`` (taichi_vehicle/sim/passes/solve_friction.py): the kernel against
 an independent NumPy implementation, and the physics it must get right at a large step.
 
 The generic checks of every scheme (free fall, conservation in free flight, no divergence on
@@ -8,8 +8,6 @@ tests/test_integrators.py; the accuracy against the paper's scheme at dt = 5e-5 
 tools/accuracy.py's (docs/ACCURACY.md).
 """
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,8 +15,7 @@ import pytest
 import taichi_vehicle as tv
 from helpers import SimCache, uphill_acceleration
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
-from numpy_schemes import ImplicitFrictionReference  # noqa: E402
+from taichi_vehicle.reference import ImplicitFrictionReference
 
 FRICTION = {"run.integrator": "implicit_friction"}
 COUPLED = {"run.integrator": "implicit_spokes_friction"}
@@ -45,7 +42,7 @@ def _along(rec, direction):
 @pytest.mark.parametrize("name, dt", [("plain_ground", 1e-3), ("cosine_wave", 1e-3), ("upward_slope", 2.5e-4)])
 def test_kernel_equals_numpy_reference(name, dt):
     """Three vehicles (wheels spun at 3, 5, 6 rad/s), 1000 steps in 10 launches: the fused
-    kernel and tools/numpy_schemes.py agree to round-off (measured: positions 1e-13, velocities
+    kernel and taichi_vehicle/reference/numpy_schemes.py agree to round-off (measured: positions 1e-13, velocities
     1e-11). Unlike the explicit friction's sign, the solved friction does not amplify
     round-off once the wheels roll without slipping, so they stay together."""
     sc = tv.load_scene(name, {**FRICTION, "run.dt": dt})

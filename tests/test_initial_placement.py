@@ -5,10 +5,10 @@ import pytest
 
 import taichi_vehicle as tv
 from conftest import scene
-from taichi_vehicle.placement import (PENETRATION_TOLERANCE, check_initial_placement, ground_numpy,
+from taichi_vehicle.model.placement import (PENETRATION_TOLERANCE, check_initial_placement, ground_numpy,
                                     initial_penetration, penetration_tolerance, point_depths)
 from taichi_vehicle.ground import numpy_function, parse_ground
-from taichi_vehicle.scene import SCENES_DIR
+from taichi_vehicle.config.scene import SCENES_DIR
 
 # scenes kept on purpose with the original scripts' start inside the ground
 ORIGINAL_STARTS = {"parabola_original_launch"}

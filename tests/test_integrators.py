@@ -327,9 +327,9 @@ def test_coupled_solve_equals_the_dense_system():
     """implicit_spokes' Schur elimination (spoke_matrices + passes/implicit_spokes, evaluated on
     numbers) gives the solution of the whole 30 x 30 backward-Euler system of 4 wheels and
     the body, with two wheels steered; and its matrices do not change as a wheel spins."""
-    from taichi_vehicle.builder import build_batch
-    from taichi_vehicle.passes.implicit_spokes import wheel_part_py
-    from taichi_vehicle.spoke_matrices import coupled_matrices, spoke_blocks
+    from taichi_vehicle.model.build import build_batch
+    from taichi_vehicle.sim.passes.implicit_spokes import wheel_part_py
+    from taichi_vehicle.model.spoke_matrices import coupled_matrices, spoke_blocks
 
     b = build_batch(tv.load_scene("downward_slope"), 1)
     h = 2e-3

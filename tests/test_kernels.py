@@ -5,7 +5,7 @@ import pytest
 import taichi as ti
 
 from taichi_vehicle.ground import BUNDLED, ground_module, numpy_function, parse_ground
-from taichi_vehicle.passes.rotate_rigid_groups import rotate_group
+from taichi_vehicle.sim.passes.rotate_rigid_groups import rotate_group
 
 pytestmark = pytest.mark.usefixtures("f64")
 

@@ -1,4 +1,4 @@
-"""The recommended scheme and time step (taichi_vehicle.integrators.recommended, --fast), the
+"""The recommended scheme and time step (taichi_vehicle.config.integrators.recommended, --fast), the
 docs' accuracy results behind it, and the terrain sweep scene as a smoke run."""
 
 import csv
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import taichi_vehicle as tv
-from taichi_vehicle import cli
-from taichi_vehicle.integrators import INTEGRATORS, RECOMMENDED, recommended
+from taichi_vehicle.cli import app as cli
+from taichi_vehicle.config.integrators import INTEGRATORS, RECOMMENDED, recommended
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -1,4 +1,4 @@
-"""The fused Taichi kernel against the vectorised NumPy reference (tools/numpy_reference.py).
+"""The fused Taichi kernel against the vectorised NumPy reference (taichi_vehicle/reference/).
 
 Both implement docs/PHYSICS.md in the same order of operations, in float64. They agree
 to round-off while every contact slides; once a contact sticks (|U_t| passes through
@@ -20,16 +20,13 @@ steps, the paper's eq. (13) dashpot D |U_b - U_a| by ~2e-3).
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 
 import taichi_vehicle as tv  # noqa: E402
-from numpy_reference import NumpyReference, run_chunked  # noqa: E402
+from taichi_vehicle.reference import NumpyReference, run_chunked  # noqa: E402
 
 B = 6
 RTOL = 1e-9            # before the first sticking contact (see the module docstring)

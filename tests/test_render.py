@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import taichi_vehicle as tv
-from taichi_vehicle.builder import build_batch
+from taichi_vehicle.model.build import build_batch
 from taichi_vehicle.ground import numpy_function, parse_ground
 from taichi_vehicle.render import (FrameRenderer, Options, Topology, clear_render, count_frames, make_view,
                                    read_manifest, render_dir, surface_z)
@@ -225,7 +225,7 @@ def test_render_dir_frames_and_video(tmp_path, backend, video):
 
 
 def test_cli_render(tmp_path, f32, ggui_problem):
-    from taichi_vehicle.cli import main
+    from taichi_vehicle.cli.app import main
 
     make_run(tmp_path / "run", B=3, F=3, lanes=3.0)
     rc = main(["render", str(tmp_path / "run"), "--all", "--size", "160x120", "--video", "none",
@@ -331,7 +331,7 @@ def test_output_permissions_follow_the_umask(tmp_path, f32):
 
 def test_render_defaults():
     """render DIR: every frame at 1280x720; run --render: every 2nd frame at 960x540."""
-    from taichi_vehicle.cli import build_parser
+    from taichi_vehicle.cli.app import build_parser
     from taichi_vehicle.render.command import options_from_args
 
     p = build_parser()
@@ -353,7 +353,7 @@ def test_run_render_live(tmp_path, ggui_problem):
     separate timings; a rerun into the same folder (every frame, smaller) leaves none of the
     first's frames and keeps a user's file. Last in this file: the command re-initialises
     Taichi."""
-    from taichi_vehicle.cli import main
+    from taichi_vehicle.cli.app import main
 
     out = tmp_path / "live"
     be = ["--render-backend", "mpl" if ggui_problem else "auto"]

@@ -8,8 +8,8 @@ import pytest
 import taichi as ti
 
 import taichi_vehicle as tv
-import taichi_vehicle.limits as limits
-import taichi_vehicle.simulator as simulator
+import taichi_vehicle.sim.limits as limits
+import taichi_vehicle.sim.simulator as simulator
 from taichi_vehicle.memory import MemoryLimitError
 
 

@@ -3,7 +3,7 @@
 import pytest
 
 import taichi_vehicle as tv
-from taichi_vehicle.scene import SCENES_DIR, parse_value
+from taichi_vehicle.config.scene import SCENES_DIR, parse_value
 
 
 def write(tmp_path, text, name="s.toml"):

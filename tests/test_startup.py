@@ -11,8 +11,8 @@ import pytest
 import taichi as ti
 
 import taichi_vehicle as tv
-from taichi_vehicle import _frontend_cache
-from taichi_vehicle.fields import Lanes
+from taichi_vehicle.sim import frontend_cache as _frontend_cache
+from taichi_vehicle.sim.fields import Lanes
 from taichi_vehicle.ground import GroundExpressionError, parse_ground
 
 

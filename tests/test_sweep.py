@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 import taichi_vehicle as tv
-from taichi_vehicle import cli
-from taichi_vehicle.scene import validate
+from taichi_vehicle.cli import app as cli
+from taichi_vehicle.config.scene import validate
 from taichi_vehicle.sweep import SweepError, make_plan, read_csv, resolve_spec, scene_with
 from taichi_vehicle.sweep.metrics import Reducer, metric_names
 from taichi_vehicle.sweep.plan import SLICE_FRAMES

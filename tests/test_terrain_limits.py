@@ -15,7 +15,7 @@ import pytest
 
 import taichi_vehicle as tv
 from taichi_vehicle import memory
-from taichi_vehicle.builder import build_batch
+from taichi_vehicle.model.build import build_batch
 from taichi_vehicle.memory import MemoryLimitError
 from taichi_vehicle.terrain import TerrainError, TerrainSet, cached_terrain, generate, load_heightmap
 from taichi_vehicle.terrain import cache as cache_mod
@@ -355,7 +355,7 @@ def test_sweep_chunk_with_more_terrains_than_the_first_gets_a_larger_simulator(m
             if self.batch.terrain.tiles.size > self.terrain.capacity or per_vehicle.get("bad"):
                 raise tv.SceneError("reload: ...")
 
-    monkeypatch.setattr("taichi_vehicle.simulator.Simulator", Sim)
+    monkeypatch.setattr("taichi_vehicle.sim.simulator.Simulator", Sim)
     cache, sc = SimCache(), tv.load_scene("rough_terrain")
     first, _ = cache.get(sc, 2, {"ground.seed": [0, 0]})
     second, _ = cache.get(sc, 2, {"ground.seed": [0, 1]})

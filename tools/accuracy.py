@@ -629,7 +629,7 @@ def main(argv=None) -> int:
             durations[name] = a.duration
         elif a.quick:
             durations[name] = QUICK_MANOEUVRE_DURATION.get(name, QUICK_DURATION)
-    from taichi_vehicle.runtime import cpu_model
+    from taichi_vehicle.sim.runtime import cpu_model
     machine = {"cpu_model": cpu_model(), "cores": os.cpu_count(),
                "load_average_at_start": [round(x, 2) for x in os.getloadavg()]}
     print(f"accuracy: CPU {machine['cpu_model']}, {machine['cores']} cores; scenes {', '.join(scenes)}; "
@@ -697,7 +697,7 @@ def main(argv=None) -> int:
         "command": "python tools/accuracy.py " + " ".join(_without_raw(argv if argv is not None else sys.argv[1:])),
         "wall_s": None,
     }
-    # what --fast uses (taichi_vehicle.integrators.RECOMMENDED): the class of the scene's spokes
+    # what --fast uses (taichi_vehicle.config.integrators.RECOMMENDED): the class of the scene's spokes
     out["recommended_by_class"] = {"undamped": out["recommended_undamped"], "damped": out["recommended_damped"]}
     out["wall_s"] = time.perf_counter() - t_start
     print(table(results, ref_info))

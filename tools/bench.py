@@ -1,5 +1,5 @@
 """Throughput benchmark: the Taichi kernels (f32, f64) against the vectorised NumPy
-reference (tools/numpy_reference.py) on 1 and 2 processes, and simulated vehicle-seconds per
+reference (taichi_vehicle/reference/numpy_step.py) on 1 and 2 processes, and simulated vehicle-seconds per
 wall second of an integration scheme and time step against the paper's scheme at dt = 5e-5.
 
     python tools/bench.py                       # the full run (several minutes; quiet machine!)
@@ -7,7 +7,6 @@ wall second of an integration scheme and time step against the paper's scheme at
     python tools/bench.py --json out.json --plot out.png
     python tools/bench.py --quick --sizes 4096 --fp 32 --integrator split_euler --dt 1e-3,2e-3
     python tools/bench.py --quick --sizes 4096 --fp 32 --impls taichi --ground heightmap
-    taichi-vehicle bench ...                    # the same, through the CLI
 
 It prints the machine first (CPU model, family/model/stepping, SIMD flags, cores and the
 GEMM peak of tools/peak_flops.py, all recorded under ``machine`` in the JSON), then the
@@ -335,7 +334,7 @@ def run(args) -> int:
             return 1
         w = doc["workload"]
         light_import()
-        from taichi_vehicle.scene import load_scene
+        from taichi_vehicle.config.scene import load_scene
         sc = load_scene("cosine_wave")
         dt = float(sc["run.dt"])
         doc["flops"] = flop_count(w["n_rim"], ground_ops(sc.ground_expr), w["contacts_per_vehicle_step"],

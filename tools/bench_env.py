@@ -48,7 +48,7 @@ PHYSICS = {"dt": 1e-3, "substeps": 20, "integrator": "semi_implicit_euler"}
 
 
 def machine() -> dict:
-    from taichi_vehicle.runtime import cpu_model
+    from taichi_vehicle.sim.runtime import cpu_model
 
     info = {"cpu_model": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version()}
     try:

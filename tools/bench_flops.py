@@ -33,7 +33,7 @@ def ground_calls(expr) -> tuple[int, int]:
 def flop_count(n_rim: int, ground: tuple[int, int], contacts_per_step: float,
                calls: tuple[int, int] = (1, 2)) -> dict:
     """Floating-point operations of one vehicle-step of the fused kernel, counted by hand
-    from simulator.py / passes/*.py (docs/PERFORMANCE.md shows the derivation).
+    from sim/kernel.py / sim/passes/*.py (docs/PERFORMANCE.md shows the derivation).
 
     Convention: +, -, *, /, sqrt, max, sin, cos count 1 each; comparisons 0. ``ground``:
     (ops of H, ops of H and its gradient) from :func:`ground_ops`; ``contacts_per_step``:

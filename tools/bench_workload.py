@@ -49,31 +49,29 @@ def light_import():
             pkg.__path__ = list(spec.submodule_search_locations)
             pkg.__spec__, pkg.__file__ = spec, spec.origin
             sys.modules["taichi_vehicle"] = pkg
-            import taichi_vehicle.builder  # noqa: F401
-            import taichi_vehicle.scene  # noqa: F401
+            import taichi_vehicle.model.build  # noqa: F401
+            import taichi_vehicle.config.scene  # noqa: F401
         except Exception:
             sys.modules.pop("taichi_vehicle", None)
-    from taichi_vehicle.builder import build_batch
-    from taichi_vehicle.scene import load_scene
+    from taichi_vehicle.model.build import build_batch
+    from taichi_vehicle.config.scene import load_scene
     return load_scene, build_batch
 
 
 def _reference():
-    if str(TOOLS) not in sys.path:
-        sys.path.insert(0, str(TOOLS))
-    import numpy_reference
-    return numpy_reference
+    import taichi_vehicle.reference as reference
+    return reference
 
 
 # ----------------------------------------------------------------------------- workload
 def integrator_names() -> tuple[str, ...]:
-    """The values ``run.integrator`` accepts (taichi_vehicle/integrators.py, read as a file so
+    """The values ``run.integrator`` accepts (taichi_vehicle/config/integrators.py, read as a file so
     that neither the package ``__init__`` nor Taichi is imported)."""
-    mod = sys.modules.get("taichi_vehicle.integrators")
+    mod = sys.modules.get("taichi_vehicle.config.integrators")
     if mod is None:
         import importlib.util
         spec = importlib.util.spec_from_file_location("_tv_bench_integrators",
-                                                      ROOT / "taichi_vehicle" / "integrators.py")
+                                                      ROOT / "taichi_vehicle" / "config" / "integrators.py")
         mod = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(mod)
     return tuple(mod.INTEGRATORS)
@@ -287,8 +285,8 @@ def _prepare_key(spec: dict) -> str:
     import hashlib
     h = hashlib.sha256(json.dumps(spec, sort_keys=True).encode())
     h.update(repr(sorted(template_values().items(), key=lambda kv: kv[0])).encode())
-    for f in (TOOLS / "numpy_reference.py", ROOT / "taichi_vehicle" / "builder.py",
-              ROOT / "taichi_vehicle" / "scene.py", ROOT / "scenes" / "cosine_wave.toml"):
+    for f in (ROOT / "taichi_vehicle" / "reference" / "numpy_step.py", ROOT / "taichi_vehicle" / "model" / "build.py",
+              ROOT / "taichi_vehicle" / "config" / "scene.py", ROOT / "scenes" / "cosine_wave.toml"):
         try:
             h.update(f.read_bytes())
         except OSError:

@@ -24,7 +24,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    from taichi_vehicle.plots import speed_plot
+    from taichi_vehicle.analysis.plots import speed_plot
     for name in PAPER + EXTRA:
         run_dir = Path(args.runs) / name
         t = time.perf_counter()

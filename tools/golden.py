@@ -36,7 +36,7 @@ KEYS = ("x", "v", "L", "R", "status")
 
 def cases(quick: bool, fp: int) -> list[tuple[str, str, int]]:
     """(scene, scheme, lanes) to run at precision ``fp``."""
-    from taichi_vehicle.scene import SCENES_DIR
+    from taichi_vehicle.config.scene import SCENES_DIR
 
     scenes = sorted(p.stem for p in SCENES_DIR.glob("*.toml"))
     widest = 8 if fp == 32 else 2
@@ -53,7 +53,7 @@ def cases(quick: bool, fp: int) -> list[tuple[str, str, int]]:
 def run_precision(fp: int, quick: bool, steps: int) -> dict:
     """Every case at precision ``fp``: {case name: {key: array}} (in this process)."""
     import taichi_vehicle as tv
-    from taichi_vehicle.integrators import recommended
+    from taichi_vehicle.config.integrators import recommended
 
     tv.init(arch="cpu", fp=fp)
     sims, out = {}, {}

@@ -1,7 +1,7 @@
 """Lane width and fast-math, side by side: the benchmark's workload (tools/bench.py) at one
 B, for each (precision, lanes, fast-math) configuration, in rounds so that every
 configuration sees the same machine noise. This is how the defaults were chosen
-(``taichi_vehicle.simulator.default_lanes``, ``fast_math=False`` in ``taichi_vehicle.init``).
+(``taichi_vehicle.sim.simulator.default_lanes``, ``fast_math=False`` in ``taichi_vehicle.init``).
 
     python tools/lane_study.py                          # f32 lanes 4, 8 and f64 lanes 2, 4; +- fast-math
     python tools/lane_study.py --B 1 --configs 32:1:0,32:1:1

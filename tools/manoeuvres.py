@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     runs, img = Path(a.runs), Path(a.out)
     img.mkdir(parents=True, exist_ok=True)
-    from taichi_vehicle.runtime import cpu_model
+    from taichi_vehicle.sim.runtime import cpu_model
     print(f"CPU: {cpu_model()}")
     res = {}
 

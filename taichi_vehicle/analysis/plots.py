@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from ..io import atomic_path
+
 import numpy as np
 
 
-def _plt():
+def agg_pyplot():
+    """matplotlib.pyplot on the Agg backend (imported on first use)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -34,7 +37,6 @@ def speed_plot(path, speed: np.ndarray, t: np.ndarray, title: str = "", vehicles
     ``speed`` is (F, B), ``t`` (F,); at most 8 vehicles are drawn unless ``vehicles`` names
     them. ``diverged_t`` (B,): time at which each vehicle diverged (NaN if it did not),
     marked with a cross on the time axis and listed in the legend."""
-    from .io import atomic_path
 
     F, B = speed.shape
     idx = choose_vehicles(B) if vehicles is None else np.asarray(vehicles)
@@ -64,7 +66,6 @@ def speed_plot(path, speed: np.ndarray, t: np.ndarray, title: str = "", vehicles
 def path_plot(path, com: np.ndarray, title: str = "", vehicles=None):
     """Top-down path (x against y, equal axes) of the body's centre of mass, ``com``
     (F, B, 3); at most 8 vehicles unless ``vehicles`` names them; the start marked."""
-    from .io import atomic_path
 
     F, B, _ = com.shape
     idx = choose_vehicles(B) if vehicles is None else np.asarray(vehicles)

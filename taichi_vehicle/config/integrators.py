@@ -1,5 +1,5 @@
 """The time-integration schemes (``run.integrator``), as data: what each changes in the fused
-kernel (compile-time switches of :class:`~taichi_vehicle.step_kernel.StepKernel`). Measured
+kernel (compile-time switches of :class:`~taichi_vehicle.sim.kernel.StepKernel`). Measured
 accuracy and cost of each: docs/ACCURACY.md (``python tools/accuracy.py``).
 
 - ``semi_implicit_euler``: the paper's scheme (section 4.3), the default, kept for

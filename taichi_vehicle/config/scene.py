@@ -1,6 +1,6 @@
 """Scene files: TOML parsed into a strict, validated :class:`Scene`.
 
-Every key is declared in :mod:`taichi_vehicle.schema` with its type, default, allowed range
+Every key is declared in :mod:`taichi_vehicle.config.schema` with its type, default, allowed range
 and whether a sweep may vary it per vehicle. Unknown keys are refused with a "did you
 mean" suggestion; errors name the file, the key and the allowed range.
 """
@@ -11,13 +11,26 @@ import ast
 import copy
 import tomllib
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 
-from .ground import BUNDLED, GroundExpressionError, parse_ground
+from ..ground import BUNDLED, GroundExpressionError, parse_ground
+from ..terrain import TerrainError, validate_params
 from .schema import (NONNEG, POS, SCHEMA, SECTIONS, TERRAIN_GENERATORS, Key, SceneError, _check_number,  # noqa: F401
                      suggest, check_value)
 
-SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
+def _scenes_dir() -> Path:
+    """The bundled scenes: package data ``taichi_vehicle.scenes`` (the checkout's top-level
+    ``scenes/``, mapped into the package by pyproject.toml, so a plain ``pip install``
+    has them), else the checkout's folder when the package is run from its source tree
+    without being installed."""
+    try:
+        return Path(str(resources.files("taichi_vehicle.scenes")))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parents[2] / "scenes"
+
+
+SCENES_DIR = _scenes_dir()
 
 
 
@@ -80,7 +93,7 @@ class Scene:
         pairs = list(overrides.items())
         apply_ground_precedence(raw, pairs, self.source, "override")
         for k, v in pairs:
-            _set_dotted(raw, k, v, f"{self.source}: override")
+            set_dotted(raw, k, v, f"{self.source}: override")
         out = validate(raw, self.source)
         out.warnings = list(self.warnings)
         return out
@@ -160,7 +173,6 @@ def _check_terrain(g: dict, given: dict, expr, source: str) -> None:
     """The terrain keys: ``heightmap(x, y)`` in H needs exactly one of ground.file and
     ground.terrain, and they need it; file names are made absolute (relative to the scene
     file); the generator's parameters are checked and completed with their defaults."""
-    from .terrain import TerrainError, validate_params
 
     tp = given.get("terrain_params", {})
     if not isinstance(tp, dict):
@@ -254,7 +266,7 @@ def _defaults_text() -> str:
             f"{r['dt'].default:g} s")
 
 
-def _set_dotted(raw: dict, dotted: str, value, where: str):
+def set_dotted(raw: dict, dotted: str, value, where: str):
     parts = dotted.split(".")
     if len(parts) < 2 or not all(parts):
         raise SceneError(f"{where}: '{dotted}' is not a dotted key like ground.friction")
@@ -311,7 +323,7 @@ def load_scene(path: str | Path | None = None, overrides: dict | list | None = N
         warnings.append(f"scene file {p} is empty: running the defaults{more} ({_defaults_text()})")
     apply_ground_precedence(raw, pairs, str(p))
     for k, v in pairs:
-        _set_dotted(raw, k, v, f"{p}: --set {k}")
+        set_dotted(raw, k, v, f"{p}: --set {k}")
     scene = validate(raw, str(p))
     scene.warnings = warnings
     return scene

@@ -6,11 +6,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .errors import SceneError, suggest  # noqa: F401 (SceneError: raised by the checks, imported from here)
+from ..errors import SceneError, suggest  # noqa: F401 (SceneError: raised by the checks, imported from here)
 
-from .ground import BUNDLED
+from ..ground import BUNDLED
 from .integrators import INTEGRATORS
-from .terrain.procedural import GENERATORS
+from ..terrain.procedural import GENERATORS
 
 TERRAIN_GENERATORS = tuple(GENERATORS)
 

@@ -1,6 +1,6 @@
 """Ground-height samples around every vehicle in one Taichi launch.
 
-The same heights as :func:`taichi_vehicle.observe.ground_heights` (h with H(x, y, h) = 0
+The same heights as :func:`taichi_vehicle.sim.observe.ground_heights` (h with H(x, y, h) = 0
 at offsets in each vehicle's heading frame, by Newton's method along z on the exact
 gradient), but in a kernel over (vehicle, sample) built from the ground's generated
 Taichi functions (:func:`taichi_vehicle.ground.ground_module`, one lane per sample),

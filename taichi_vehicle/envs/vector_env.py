@@ -211,7 +211,7 @@ class VehicleVectorEnv(VectorEnv):
         max_episode_steps: control steps after which an episode is truncated (default:
             the task's).
         dt: physics time step, s (default: the recommended one for the tasks' lightly damped
-            vehicle, ``taichi_vehicle.integrators.RECOMMENDED["undamped"]``; docs/ACCURACY.md).
+            vehicle, ``taichi_vehicle.config.integrators.RECOMMENDED["undamped"]``; docs/ACCURACY.md).
         substeps: physics steps per control step, all in one launch (default: 50 Hz control,
             0.02 s / dt).
         integrator: ``run.integrator`` (default: the recommended one, as for dt).
@@ -236,7 +236,7 @@ class VehicleVectorEnv(VectorEnv):
                  dt: float | None = None, substeps: int | None = None, fp: int | None = None, height_grid=None,
                  vehicle_ids=None, scene_overrides: dict | None = None, lanes: int | None = None,
                  render_size=(480, 480), render_vehicles: int = 16, integrator: str | None = None):
-        from taichi_vehicle.integrators import RECOMMENDED
+        from taichi_vehicle.config.integrators import RECOMMENDED
 
         rec = RECOMMENDED["undamped"]
         dt = rec["dt"] if dt is None else dt
@@ -317,7 +317,7 @@ class VehicleVectorEnv(VectorEnv):
     def _build(self) -> None:
         """Start Taichi if need be, load the scene and compile the Simulator."""
         import taichi_vehicle as tv
-        from taichi_vehicle.schema import Key
+        from taichi_vehicle.config.schema import Key
 
         args = self._build_args
         self.fp = ensure_taichi(args["fp"])
@@ -346,7 +346,7 @@ class VehicleVectorEnv(VectorEnv):
 
     def _observe_raw(self) -> dict:
         """The simulator's observation dict plus ``heights`` (B, n) of the grid."""
-        from taichi_vehicle.observe import ground_heights
+        from taichi_vehicle.sim.observe import ground_heights
 
         raw = self._sim_observe()
         p, R = raw["position"], raw["R"]
@@ -404,7 +404,7 @@ class VehicleVectorEnv(VectorEnv):
         """(B,) float64 values of ground parameter ``key`` from a number or B numbers: each
         checked as a scene file checks it (a finite number: ``SceneError`` otherwise) and
         against the task's limits (``Task.ground_limits``)."""
-        from taichi_vehicle.schema import check_value
+        from taichi_vehicle.config.schema import check_value
 
         spec = self._param_specs[key]
         where = f"options[{key!r}]"

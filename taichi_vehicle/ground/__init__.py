@@ -5,7 +5,8 @@ from .codegen import numpy_function, taichi_source
 from .compile import ground_module
 from .dual import dual_function
 from .errors import GroundExpressionError
-from .parse import GroundExpr, parse_ground
+from .load import parse_ground
+from .parse import GroundExpr
 
 __all__ = ["BUNDLED", "GroundExpr", "GroundExpressionError", "dual_function", "ground_module",
            "numpy_function", "parse_ground", "taichi_source"]

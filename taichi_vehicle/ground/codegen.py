@@ -131,7 +131,7 @@ class _Printer:
         raise GroundExpressionError(f"cannot print {_text(expr)}")
 
 
-def _body(g: GroundExpr, backend: str, with_grad: bool, indent: str, exprs=None,
+def statement_lines(g: GroundExpr, backend: str, with_grad: bool, indent: str, exprs=None,
           q_names=None) -> list[str]:
     sp = _sympy()[0]
     names = {c: c for c in COORDS}
@@ -156,7 +156,7 @@ def _body(g: GroundExpr, backend: str, with_grad: bool, indent: str, exprs=None,
 
 
 def taichi_source(g: GroundExpr, fast_trig: bool = False) -> str:
-    """Source of a module of lane-form ``ti.func`` s (see :mod:`taichi_vehicle.lanes`):
+    """Source of a module of lane-form ``ti.func`` s (see :mod:`taichi_vehicle.sim.lanes`):
     ``ground_prep(p) -> q``, the parameter-only subexpressions, computed once per
     vehicle from the (P, L) parameter rows ``p``; ``ground_H(x, y, z, q)`` and
     ``ground_H_grad(x, y, z, q) -> (H, Hx, Hy, Hz)`` for L-vectors x, y, z.
@@ -177,8 +177,8 @@ def taichi_source(g: GroundExpr, fast_trig: bool = False) -> str:
     if len(prep_ret) > 2000:            # Taichi re-wraps lines of 9,999 characters and more
         prep_ret = "\n".join(["    return ti.Matrix.rows([", *[f"        {r}," for r in rows], "    ])"])
     q_rows = [f"    qr_{i} = row(q, {i})" for i in range(len(q_exprs))]
-    point_h = q_rows + _body(g, "ti", False, "    ", [H], q_names)
-    point_hg = q_rows + _body(g, "ti", True, "    ", [H, *grad], q_names)
+    point_h = q_rows + statement_lines(g, "ti", False, "    ", [H], q_names)
+    point_hg = q_rows + statement_lines(g, "ti", True, "    ", [H, *grad], q_names)
     n_trig = sum(ln.count("ti.sin(") + ln.count("ti.cos(") for ln in point_hg)
     if fast_trig and n_trig <= FAST_TRIG_MAX_CALLS:
         fix = lambda lines: [ln.replace("ti.cos(", "fast_cos(").replace("ti.sin(", "fast_sin(")  # noqa: E731
@@ -192,7 +192,7 @@ def taichi_source(g: GroundExpr, fast_trig: bool = False) -> str:
         f'"""Generated from H = {_short(g.source, 300)!r}; parameters {list(g.param_names)}'
         f'{"; fast trig" if fast_trig else ""}. Do not edit."""',
         "import taichi as ti", "",
-        "from taichi_vehicle.lanes import fast_cos, fast_sin, row", "",
+        "from taichi_vehicle.sim.lanes import fast_cos, fast_sin, row", "",
         f"CHEAP_GRADIENT = {cheap}", "", "",
         "@ti.func", "def _sign(v):", "    return ti.select(v > 0, v * 0.0 + 1.0, ti.select(v < 0, v * 0.0 - 1.0, v * 0.0))", "", "",
         "@ti.func", "def _atan(v):", "    return ti.atan2(v, v * 0.0 + 1.0)", "", "",
@@ -220,7 +220,7 @@ def numpy_function(g: GroundExpr, terrain=None):
     then ``p`` has one more column, the terrain index (see :attr:`TerrainSet.index_column`)."""
     import numpy as np
 
-    lines = ["def ground_H_grad(x, y, z, p, hm, hmx, hmy):", *_body(g, "np", True, "    ")]
+    lines = ["def ground_H_grad(x, y, z, p, hm, hmx, hmy):", *statement_lines(g, "np", True, "    ")]
     ns = {"np": np}
     code = compile("\n".join(lines), f"<ground {g.key}>", "exec")
     exec(code, ns)  # the code is printed from a whitelisted SymPy tree, not user text

@@ -17,14 +17,14 @@ import sys
 import tempfile
 from pathlib import Path
 
-from . import codegen, errors, grammar, parse, rules, symbolic
+from . import codegen, errors, grammar, parse, rules, symbolic, syntax
 from .codegen import taichi_source
 from .parse import GroundExpr
 
 # Every module whose code determines the generated source (the whitelist and limits, the
 # messages, the parser and its checks, the SymPy form and the printer): a change in any of
 # them names new modules. A module they import from this package belongs here too.
-GENERATOR_MODULES = (rules, errors, grammar, parse, symbolic, codegen)
+GENERATOR_MODULES = (rules, errors, grammar, syntax, parse, symbolic, codegen)
 
 
 @functools.lru_cache(maxsize=None)
@@ -55,7 +55,7 @@ def module_name(g: GroundExpr, fast_trig: bool = False) -> str:
 
 def is_cached(g: GroundExpr) -> bool:
     """Whether a module of ``g`` was written by this generator: it passed every check of
-    :func:`~taichi_vehicle.ground.parse.parse_ground`, the symbolic ones included."""
+    :func:`~taichi_vehicle.ground.load.parse_ground`, the symbolic ones included."""
     try:
         root = cache_root()
         return any((root / f"{module_name(g, fast)}.py").is_file() for fast in (False, True))

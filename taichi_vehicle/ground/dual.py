@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 
+from .errors import GroundExpressionError
 from .grammar import _N
 from .parse import GroundExpr
 
@@ -21,7 +22,6 @@ def dual_function(g: GroundExpr, terrain=None):
     tree, names = g.tree, tuple(g.param_names)
     uses = g.uses_heightmap
     if uses and terrain is None:
-        from .errors import GroundExpressionError
         raise GroundExpressionError(f"{g.where}: H calls heightmap(x, y) but no terrain was given")
 
     def f(x, y, z, p):

@@ -7,16 +7,17 @@ limits), :mod:`.errors`, :mod:`.grammar` (token parser), :mod:`.parse` (:func:`p
 (:func:`dual_function`). Import from those (or from :mod:`taichi_vehicle.ground`).
 """
 
-from .codegen import (FAST_TRIG_MAX_CALLS, STMT_CHARS, STMT_DEPTH, STMT_TERMS, _body,
+from .codegen import (FAST_TRIG_MAX_CALLS, STMT_CHARS, STMT_DEPTH, STMT_TERMS, statement_lines,
                       numpy_function, taichi_source)
 from .dual import dual_function
 from .errors import GroundExpressionError
-from .parse import GroundExpr, parse_ground
+from .load import parse_ground
+from .parse import GroundExpr
 from .rules import (CONSTANTS, COORDS, FUNCTIONS, MAX_CHARS, MAX_DEPTH, MAX_EXPONENT,
                     MAX_EXPONENT_PRODUCT, MAX_NODES)
 from .symbolic import hoist_parameters
 
 __all__ = ["CONSTANTS", "COORDS", "FAST_TRIG_MAX_CALLS", "FUNCTIONS", "GroundExpr",
            "GroundExpressionError", "MAX_CHARS", "MAX_DEPTH", "MAX_EXPONENT",
-           "MAX_EXPONENT_PRODUCT", "MAX_NODES", "STMT_CHARS", "STMT_DEPTH", "STMT_TERMS", "_body",
+           "MAX_EXPONENT_PRODUCT", "MAX_NODES", "STMT_CHARS", "STMT_DEPTH", "STMT_TERMS", "statement_lines",
            "dual_function", "hoist_parameters", "numpy_function", "parse_ground", "taichi_source"]

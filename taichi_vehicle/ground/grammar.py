@@ -3,7 +3,7 @@
 the node and nesting limits; anything outside the grammar or the whitelist is diagnosed
 with Python's :mod:`ast`, so the error names the construct (``Attribute``,
 ``Subscript``, ``Lambda``, ...). The checked entry point is
-:func:`taichi_vehicle.ground.parse._parse`.
+:func:`taichi_vehicle.ground.syntax._parse`.
 """
 
 from __future__ import annotations

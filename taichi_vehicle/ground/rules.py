@@ -1,6 +1,6 @@
 """What a ground expression may use and how big it may be: the whitelisted coordinates,
 constants and functions (with their float, SymPy, Taichi and NumPy forms) and the limits
-that :func:`~taichi_vehicle.ground.parse.parse_ground` checks (documented in
+that :func:`~taichi_vehicle.ground.load.parse_ground` checks (documented in
 :mod:`taichi_vehicle.ground.parse`).
 
 SymPy is imported only by :func:`_sympy`, on the first need of a symbolic form.

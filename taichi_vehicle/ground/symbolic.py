@@ -15,12 +15,17 @@ never imports SymPy), or on first use of :attr:`GroundExpr.H`.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import math
 
 from .errors import _Problem, _text
 from .grammar import _N
-from .parse import GroundExpr, _parse
+from .syntax import _parse
 from .rules import _TI_FUNCS, COORDS, HEIGHTMAP, _sympy
+
+if TYPE_CHECKING:                  # GroundExpr (parse.py) builds its SymPy form with this module
+    from .parse import GroundExpr
 
 
 _SYMBOLIC: dict = {}

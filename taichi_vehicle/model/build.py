@@ -1,7 +1,7 @@
 """The builder: a scene and per-vehicle values -> NumPy geometry, topology and state.
 
 Everything here is plain NumPy, vectorised over the batch axis (first axis, B);
-:mod:`taichi_vehicle.fields` copies the result into Taichi fields.
+:mod:`taichi_vehicle.sim.fields` copies the result into Taichi fields.
 
 Groups: 0..3 are the wheels (front right, front left, rear right, rear left:
 x = +hl, +hl, -hl, -hl; y = -hw, +hw, -hw, +hw), 4 is the body.
@@ -15,7 +15,7 @@ the Model, not the kernel. Steered wheels turn about the body's z axis through t
 (``kingpin``). Controls are piecewise-linear schedules (``schedule_t``, ``schedule_v``).
 
 Initial placement (``initial.place_on_ground``, the start-below-ground check) is in
-:mod:`taichi_vehicle.placement`.
+:mod:`taichi_vehicle.model.placement`.
 """
 
 from __future__ import annotations
@@ -24,8 +24,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import suggest
-from .scene import SCHEMA, Key, Scene, SceneError
+from ..errors import suggest
+from ..config.scene import SCHEMA, Key, Scene
+from ..errors import SceneError
+from ..terrain import terrain_for_batch
+from .placement import ground_contact_shift
 
 N_WHEELS = 4
 N_GROUPS = 5
@@ -307,7 +310,6 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
     gp = np.stack([V(f"ground.params.{p}") for p in expr.param_names], axis=1) if P else np.zeros((B, 1))
     terrain, terrain_index = None, np.zeros(B, dtype=np.int64)
     if expr.uses_heightmap:         # the terrain index rides in the parameters' last column
-        from .terrain import terrain_for_batch
         terrain, terrain_index = terrain_for_batch(scene, val, B)
         gp = np.concatenate([gp[:, :P], terrain_index[:, None].astype(float)], axis=1)
     drive = {"axle": 0, "external_world_y": 1}[scene["control.drive"]]
@@ -336,7 +338,6 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
         schedule_t=sched_t, schedule_v=sched_v, terrain=terrain, terrain_index=terrain_index,
     )
     if scene["initial.place_on_ground"]:
-        from .placement import ground_contact_shift
         shift = ground_contact_shift(batch, scene)
         batch.x[:, :, 2] += shift[:, None]
         batch.placement_shift = shift

@@ -10,9 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from .builder import Batch
-from .ground import dual_function
-from .scene import Scene, SceneError
+from typing import TYPE_CHECKING
+
+from ..config.scene import Scene
+from ..errors import SceneError
+from ..ground import dual_function
+
+if TYPE_CHECKING:                    # build.py places its batches with this module
+    from .build import Batch
 
 #: A vehicle "starts below the ground" when a point of it is deeper than this (metres) or
 #: deeper than PENETRATION_TOLERANCE_REL times its wheel radius, whichever is smaller. 1 mm

@@ -1,7 +1,7 @@
 """NumPy references of the non-default schemes (``run.integrator``), for the kernel tests.
 
 :class:`ImplicitFrictionReference` is :class:`numpy_reference.NumpyReference` with the step of
-``run.integrator = "implicit_friction"`` (taichi_vehicle/passes/solve_friction.py), written
+``run.integrator = "implicit_friction"`` (taichi_vehicle/sim/passes/solve_friction.py), written
 out independently with whole-array operations:
 
 1. rotate every group by half a step with its angular velocity (split rotation);
@@ -22,19 +22,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from numpy_reference import NumpyReference, _cross, _dot, _matTvec, _matvec
+from .numpy_step import NumpyReference, cross, dot, matTvec, matvec
 
 
 def _rotate(R, omega, dt):
     """Rodrigues(omega dt) on the columns of R ((3, 3, B, G) arrays); identity where omega = 0."""
     w = omega * dt
-    th = np.sqrt(_dot(w, w))
+    th = np.sqrt(dot(w, w))
     k = w / np.where(th > 0, th, 1.0)
     c, s = np.cos(th), np.sin(th)
     out = np.empty_like(R)
     for j in range(3):
         col = R[:, j]
-        out[:, j] = col * c + _cross(k, col) * s + k * (_dot(k, col) * (1.0 - c))
+        out[:, j] = col * c + cross(k, col) * s + k * (dot(k, col) * (1.0 - c))
     return np.where(th > 0, out, R)
 
 
@@ -46,14 +46,14 @@ class ImplicitFrictionReference(NumpyReference):
         x, v, L, omega = self._x, self._v, self._L, self._omega
         R = _rotate(self._R, omega, 0.5 * dt)
         Rb, Rw = R[:, :, :, 4, None], R[:, :, :, :4, None]
-        a = _matvec(Rb, self.a_off)
-        pb, ub = x[:, :, 4, None] + a, v[:, :, 4, None] + _cross(omega[:, :, 4, None], a)
-        rr = _matvec(Rw, self.r0)
-        p, u = x[:, :, :4, None] + rr, v[:, :, :4, None] + _cross(omega[:, :, :4, None], rr)
+        a = matvec(Rb, self.a_off)
+        pb, ub = x[:, :, 4, None] + a, v[:, :, 4, None] + cross(omega[:, :, 4, None], a)
+        rr = matvec(Rw, self.r0)
+        p, u = x[:, :, :4, None] + rr, v[:, :, :4, None] + cross(omega[:, :, :4, None], rr)
         d = pb.reshape(3, B, 4, 2, 1) - p[:, :, :, None, :]
-        length = np.sqrt(_dot(d, d))
+        length = np.sqrt(dot(d, d))
         nv = d / length
-        T = self.S * (length - self.L0) + self.D * _dot(nv, ub.reshape(3, B, 4, 2, 1) - u[:, :, :, None, :])
+        T = self.S * (length - self.L0) + self.D * dot(nv, ub.reshape(3, B, 4, 2, 1) - u[:, :, :, None, :])
         f = T * nv
         # ground: every point; friction only on the body's points
         P = np.concatenate([p.reshape(3, B, 4 * n), pb], axis=2)
@@ -61,12 +61,12 @@ class ImplicitFrictionReference(NumpyReference):
         H, gx, gy, gz = self._H_grad(P[0], P[1], P[2], self.params[:, None, :])
         H = np.broadcast_to(H, P[0].shape)
         g = np.stack(np.broadcast_arrays(gx, gy, gz))
-        nrm = g / np.sqrt(_dot(g, g))
-        depth = -H / np.sqrt(_dot(g, g))
-        un = _dot(U, nrm)
+        nrm = g / np.sqrt(dot(g, g))
+        depth = -H / np.sqrt(dot(g, g))
+        un = dot(U, nrm)
         fn = np.where(H < 0, np.maximum(self.Sg[:, None] * depth - self.cg[:, None] * un, 0.0), 0.0)
         ut = U - un * nrm
-        q = _dot(ut, ut) + (self.reg * self.reg)[:, None]
+        q = dot(ut, ut) + (self.reg * self.reg)[:, None]
         fric = np.where(q > 0, self.mu[:, None] * fn / np.sqrt(np.where(q > 0, q, 1.0)), 0.0)
         fric[:, :4 * n] = 0.0
         Fg = fn * nrm - fric * ut
@@ -74,15 +74,15 @@ class ImplicitFrictionReference(NumpyReference):
         F = self.grav_force.copy()
         F[:, :, :4] += fp.sum(axis=-1)
         Tq = np.zeros_like(F)
-        Tq[:, :, :4] = _cross(rr, fp).sum(axis=-1)
-        axle = _matvec(Rb, self.axis0)
+        Tq[:, :, :4] = cross(rr, fp).sum(axis=-1)
+        axle = matvec(Rb, self.axis0)
         ey = np.zeros_like(axle)
         ey[1] = 1.0
         tw = self.torque * np.where(self.mode0, axle, ey)
         Tq[:, :, :4] += tw
         Fa = -f.sum(axis=-1)
         F[:, :, 4] += Fg[:, :, 4 * n:].sum(axis=-1) + Fa.sum(axis=(-1, -2))
-        Tq[:, :, 4] += (_cross(a, Fg[:, :, 4 * n:]).sum(axis=-1) + _cross(a.reshape(3, B, 4, 2), Fa).sum(axis=(-1, -2))
+        Tq[:, :, 4] += (cross(a, Fg[:, :, 4 * n:]).sum(axis=-1) + cross(a.reshape(3, B, 4, 2), Fa).sum(axis=(-1, -2))
                         + np.where(self.mode0, -tw, 0.0).sum(axis=-1))
         # 3. each wheel's friction, solved
         fnr = fn[:, :4 * n].reshape(B, 4, n)
@@ -91,11 +91,11 @@ class ImplicitFrictionReference(NumpyReference):
         w = fnr / np.where(has, N, 1.0)[..., None]
         rc = (rr * w).sum(-1)
         nc = (nrm[:, :, :4 * n].reshape(3, B, 4, n) * w).sum(-1)
-        nc = nc / np.sqrt(np.where(has, _dot(nc, nc), 1.0))
+        nc = nc / np.sqrt(np.where(has, dot(nc, nc), 1.0))
         inv_m = self.inv_mass[:, :4]
         Iinv = np.einsum("ikbw,klbw,jlbw->ijbw", R[:, :, :, :4], self.inv_I[:, :, :, :4], R[:, :, :, :4])
-        us = v[:, :, :4] + F[:, :, :4] * inv_m * dt + _cross(np.einsum("ijbw,jbw->ibw", Iinv, L[:, :, :4] + Tq[:, :, :4] * dt), rc)
-        uts = us - nc * _dot(nc, us)
+        us = v[:, :, :4] + F[:, :, :4] * inv_m * dt + cross(np.einsum("ijbw,jbw->ibw", Iinv, L[:, :, :4] + Tq[:, :, :4] * dt), rc)
+        uts = us - nc * dot(nc, us)
         Sx = np.zeros((3, 3) + rc.shape[1:])
         Sx[0, 1], Sx[0, 2], Sx[1, 0], Sx[1, 2], Sx[2, 0], Sx[2, 1] = -rc[2], rc[1], rc[2], -rc[0], -rc[1], rc[0]
         K = np.eye(3)[:, :, None, None] * inv_m - np.einsum("ikbw,klbw,ljbw->ijbw", Sx, Iinv, Sx)
@@ -105,15 +105,15 @@ class ImplicitFrictionReference(NumpyReference):
         j = np.linalg.solve(np.moveaxis(A, (0, 1), (-2, -1)), -np.moveaxis(uts, 0, -1)[..., None])[..., 0]
         f_stick = np.moveaxis(j, -1, 0) / dt
         lim = self.mu[:, None] * N
-        slip = np.sqrt(_dot(uts, uts))
+        slip = np.sqrt(dot(uts, uts))
         f_slip = -lim * uts / np.where(slip > 0, slip, 1.0)
-        ff = np.where(has, np.where(np.sqrt(_dot(f_stick, f_stick)) <= lim, f_stick, f_slip), 0.0)
+        ff = np.where(has, np.where(np.sqrt(dot(f_stick, f_stick)) <= lim, f_stick, f_slip), 0.0)
         F[:, :, :4] += ff
-        Tq[:, :, :4] += _cross(rc, ff)
+        Tq[:, :, :4] += cross(rc, ff)
         # 4. integrate; the second half of the rotation
         v_new = v + F * (self.inv_mass * dt)
         L_new = L + Tq * dt
-        R = _rotate(R, _matvec(R, _matvec(self.inv_I, _matTvec(R, L_new))), 0.5 * dt)
+        R = _rotate(R, matvec(R, matvec(self.inv_I, matTvec(R, L_new))), 0.5 * dt)
         self._x, self._v, self._L, self._R = x + v_new * dt, v_new, L_new, R
-        self._omega = _matvec(R, _matvec(self.inv_I, _matTvec(R, L_new)))
+        self._omega = matvec(R, matvec(self.inv_I, matTvec(R, L_new)))
         self.step_count += 1

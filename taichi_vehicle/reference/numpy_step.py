@@ -29,7 +29,7 @@ launch -- or every ``orthonormalize_every`` steps if that is given.
 Usage::
 
     import taichi_vehicle as tv
-    from numpy_reference import NumpyReference        # with tools/ on sys.path
+    from taichi_vehicle.reference import NumpyReference
     scene = tv.load_scene("cosine_wave")
     batch = tv.build_batch(scene, 16, {"ground.params.A": np.linspace(0.3, 0.6, 16)})
     ref = NumpyReference(scene, batch, dtype=np.float64)
@@ -45,21 +45,20 @@ tree by ``taichi_vehicle.ground.expr`` into NumPy code that keeps the array dtyp
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing as mp
-import time
 
 import numpy as np
 
-__all__ = ["NumpyReference", "ChunkedReference", "run_chunked", "slice_batch", "tile_batch",
-           "ground_functions"]
+from ..ground.codegen import statement_lines
+
+__all__ = ["NumpyReference", "slice_batch", "tile_batch", "ground_functions", "dot", "cross", "matvec", "matTvec"]
 
 
 # ----------------------------------------------------------------------------- helpers
-def _dot(a, b):
+def dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _cross(a, b):
+def cross(a, b):
     shape = np.broadcast_shapes(a.shape, b.shape)
     out = np.empty(shape, dtype=np.result_type(a, b))
     np.subtract(a[1] * b[2], a[2] * b[1], out=out[0])
@@ -68,7 +67,7 @@ def _cross(a, b):
     return out
 
 
-def _matvec(M, v):
+def matvec(M, v):
     """(M v)_i = sum_j M_ij v_j, summed left to right as Taichi's ``@`` does."""
     shape = np.broadcast_shapes(M.shape[1:], v.shape)
     out = np.empty(shape, dtype=np.result_type(M, v))
@@ -77,7 +76,7 @@ def _matvec(M, v):
     return out
 
 
-def _matTvec(M, v):
+def matTvec(M, v):
     """(M^T v)_i = sum_j M_ji v_j."""
     shape = np.broadcast_shapes(M.shape[1:], v.shape)
     out = np.empty(shape, dtype=np.result_type(M, v))
@@ -92,19 +91,9 @@ def ground_functions(expr, dtype=np.float64):
 
     ``p`` is ``(..., P)``, broadcast against the points (``p[:, None, :]`` for
     points shaped ``(B, n)``)."""
-    try:
-        from taichi_vehicle.ground.expr import _body
-    except ImportError:             # fall back to the public, float64-only function
-        from taichi_vehicle.ground.expr import numpy_function
-        f = numpy_function(expr)
-
-        def hg(x, y, z, p):
-            return tuple(np.asarray(v, dtype=dtype) for v in f(x, y, z, p))
-        return (lambda x, y, z, p: hg(x, y, z, p)[0]), hg
-
     fns = {}
     for name, with_grad in (("H", False), ("H_grad", True)):
-        src = "\n".join([f"def {name}(x, y, z, p):", *_body(expr, "np", with_grad, "    ")])
+        src = "\n".join([f"def {name}(x, y, z, p):", *statement_lines(expr, "np", with_grad, "    ")])
         ns = {"np": np}
         exec(compile(src, f"<ground {expr.key} {name}>", "exec"), ns)  # printed from a SymPy tree
         fns[name] = ns[name]
@@ -239,7 +228,7 @@ class NumpyReference:
     def body_speed(self):
         """(B,) speed of each body's centre of mass."""
         v = self._v[:, :, 4]
-        return np.sqrt(_dot(v, v))
+        return np.sqrt(dot(v, v))
 
     def body_state(self) -> dict:
         """The same keys as ``Simulator.body_state()``, batch axis first."""
@@ -259,8 +248,8 @@ class NumpyReference:
     def points(self):
         """(B, n_points, 3) world position of every point (rim points, then the 8 axle points)."""
         B, n = self.B, self.n_rim
-        rr = _matvec(self._R[:, :, :, :4, None], self.r0)
-        a = _matvec(self._R[:, :, :, 4, None], self.a_off)
+        rr = matvec(self._R[:, :, :, :4, None], self.r0)
+        a = matvec(self._R[:, :, :, 4, None], self.a_off)
         p = np.concatenate([(self._x[:, :, :4, None] + rr).reshape(3, B, 4 * n),
                             self._x[:, :, 4, None] + a], axis=2)
         return np.moveaxis(p, 0, -1)
@@ -280,17 +269,17 @@ class NumpyReference:
     def _orthonormalize(self):
         R = self._R
         c0 = R[:, 0]
-        c0 = (1.0 / np.sqrt(_dot(c0, c0))) * c0
+        c0 = (1.0 / np.sqrt(dot(c0, c0))) * c0
         c1 = R[:, 1]
-        c1 = c1 - c0 * _dot(c0, c1)
-        c1 = (1.0 / np.sqrt(_dot(c1, c1))) * c1
-        c2 = _cross(c0, c1)
+        c1 = c1 - c0 * dot(c0, c1)
+        c1 = (1.0 / np.sqrt(dot(c1, c1))) * c1
+        c2 = cross(c0, c1)
         self._R = np.ascontiguousarray(np.stack([c0, c1, c2], axis=1), dtype=self.dtype)
 
     def _rotate(self, R, omega):
         """Rodrigues(omega dt) applied to the columns of R; (3, 3, B, G) arrays."""
         w = omega * self.dt
-        th = np.sqrt(_dot(w, w))
+        th = np.sqrt(dot(w, w))
         k = w / th
         c = np.cos(th)
         s = np.sin(th)
@@ -298,7 +287,7 @@ class NumpyReference:
         out = np.empty_like(R)
         for j in range(3):
             col = R[:, j]
-            out[:, j] = col * c + _cross(k, col) * s + k * (_dot(k, col) * omc)
+            out[:, j] = col * c + cross(k, col) * s + k * (dot(k, col) * omc)
         still = ~(th > 0.0)    # the kernel rotates only where theta > 0 (not for NaN)
         if still.any():
             out = np.where(still, R, out)
@@ -312,19 +301,19 @@ class NumpyReference:
         Rb = R[:, :, :, 4, None]                                 # (3, 3, B, 1)
         Rw = R[:, :, :, :4, None]                                # (3, 3, B, 4, 1)
         # 2. point state from the groups' X, U, Omega (previous) and R (rotated)
-        a = _matvec(Rb, self.a_off)                              # (3, B, 8) body-frame offsets turned
+        a = matvec(Rb, self.a_off)                              # (3, B, 8) body-frame offsets turned
         pb = x[:, :, 4, None] + a
-        ub = v[:, :, 4, None] + _cross(omega[:, :, 4, None], a)
-        rr = _matvec(Rw, self.r0)                                # (3, B, 4, n)
+        ub = v[:, :, 4, None] + cross(omega[:, :, 4, None], a)
+        rr = matvec(Rw, self.r0)                                # (3, B, 4, n)
         p = x[:, :, :4, None] + rr
-        u = v[:, :, :4, None] + _cross(omega[:, :, :4, None], rr)
+        u = v[:, :, :4, None] + cross(omega[:, :, :4, None], rr)
         # 3. springs: rim point (w, r) to axle ends (w, side); axes (3, B, wheel, side, rim point)
         pa = pb.reshape(3, B, 4, 2, 1)
         ua = ub.reshape(3, B, 4, 2, 1)
         d = pa - p[:, :, :, None, :]                             # (3, B, 4, 2, n)
-        length = np.sqrt(_dot(d, d))
+        length = np.sqrt(dot(d, d))
         nv = d / length
-        T = self.S * (length - self.L0) + self.D * _dot(nv, ua - u[:, :, :, None, :])
+        T = self.S * (length - self.L0) + self.D * dot(nv, ua - u[:, :, :, None, :])
         f = T * nv                                               # force on the rim point
         # 4. ground on every point, rim and body
         P = np.concatenate([p.reshape(3, B, 4 * n), pb], axis=2)  # (3, B, 4n + 8)
@@ -337,21 +326,21 @@ class NumpyReference:
             Pc, Uc = P[:, bi, ki], U[:, bi, ki]
             Hc, gx, gy, gz = self._H_grad(Pc[0], Pc[1], Pc[2], self.params[bi])
             g = np.stack([gx, gy, gz])
-            inv_g = 1.0 / np.sqrt(_dot(g, g))
+            inv_g = 1.0 / np.sqrt(dot(g, g))
             nrm = g * inv_g
             depth = -Hc * inv_g
-            un = _dot(Uc, nrm)
+            un = dot(Uc, nrm)
             Sg = self.Sg[bi]
             fn = np.maximum(Sg * depth - self.cg[bi] * un, 0.0)
             ut = Uc - un * nrm
             reg2 = self.reg[bi] * self.reg[bi]
-            q = _dot(ut, ut) + reg2
+            q = dot(ut, ut) + reg2
             fc = fn * nrm
             fric = np.where(q > 0.0, self.mu[bi] * fn / np.sqrt(q), 0.0)
             fc = fc - fric * ut
             Fg[:, bi, ki] = fc
             if self.stick_speed is not None:
-                slow = np.sqrt(_dot(ut, ut)) < self.stick_speed
+                slow = np.sqrt(dot(ut, ut)) < self.stick_speed
                 new = np.unique(bi[slow])
                 new = new[self.first_stick_step[new] < 0]
                 self.first_stick_step[new] = self.step_count + 1
@@ -369,9 +358,9 @@ class NumpyReference:
         F = self.grav_force.copy()                               # (3, B, 5)
         F[:, :, :4] += fp.sum(axis=-1)
         Tq = np.zeros_like(F)
-        Tq[:, :, :4] = _cross(rr, fp).sum(axis=-1)
+        Tq[:, :, :4] = cross(rr, fp).sum(axis=-1)
         Fa = -f.sum(axis=-1)                                     # (3, B, 4, 2) spokes on the axle ends
-        axle_world = _matvec(Rb, self.axis0)                     # (3, B, 4)
+        axle_world = matvec(Rb, self.axis0)                     # (3, B, 4)
         if self.all_axle:
             tw = self.torque * axle_world
             tb = -tw
@@ -383,13 +372,13 @@ class NumpyReference:
         Tq[:, :, :4] += tw
         a2 = a.reshape(3, B, 4, 2)
         F[:, :, 4] += fa.sum(axis=-1) + Fa.sum(axis=(-1, -2))
-        Tq[:, :, 4] += (_cross(a, fa).sum(axis=-1) + _cross(a2, Fa).sum(axis=(-1, -2))
+        Tq[:, :, 4] += (cross(a, fa).sum(axis=-1) + cross(a2, Fa).sum(axis=(-1, -2))
                         + tb.sum(axis=-1))
         # 7. semi-implicit Euler, Omega with the rotated R
         v_new = v + F * (self.inv_mass * dt)
         x_new = x + v_new * dt
         L_new = L + Tq * dt
-        omega_new = _matvec(R, _matvec(self.inv_I, _matTvec(R, L_new)))
+        omega_new = matvec(R, matvec(self.inv_I, matTvec(R, L_new)))
         self.step_count += 1
         # 8. divergence: frozen vehicles keep their state
         frozen = self.status != 0
@@ -400,7 +389,7 @@ class NumpyReference:
             L_new = np.where(keep, L, L_new)
             omega_new = np.where(keep, omega, omega_new)
             R = np.where(keep, self._R, R)
-        ok = (_dot(v_new, v_new) < self.vmax2[:, None]).all(axis=1)   # False for NaN
+        ok = (dot(v_new, v_new) < self.vmax2[:, None]).all(axis=1)   # False for NaN
         bad = ~ok & ~frozen
         if bad.any():
             self.status[bad] = 1
@@ -415,144 +404,3 @@ class NumpyReference:
                 self.torque, self.mode0, self._x, self._v, self._L, self._omega, self._R,
                 self.status, self.diverged_step]
         return int(sum(a.nbytes for a in arrs))
-
-
-# ----------------------------------------------------------------------------- multiprocessing
-def peak_rss_bytes() -> int:
-    """Peak resident memory of this process (VmHWM; ``ru_maxrss`` where /proc is missing).
-    A forked worker's figure includes the pages it shares with its parent."""
-    try:
-        with open("/proc/self/status") as fh:
-            for line in fh:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    import resource
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-
-
-def _worker(conn, scene, batch, dtype, kwargs):
-    try:
-        ref = NumpyReference(scene, batch, dtype=dtype, **kwargs)
-        conn.send(("ready", None))
-        while True:
-            cmd, arg = conn.recv()
-            if cmd == "step":
-                t = time.perf_counter()
-                ref.step(arg)
-                conn.send(("ok", time.perf_counter() - t))
-            elif cmd == "state":
-                conn.send(("ok", ref.body_state()))
-            elif cmd == "set_state":
-                ref.set_state(*arg)
-                conn.send(("ok", None))
-            elif cmd == "contacts":
-                conn.send(("ok", (ref.rim_contacts, ref.body_contacts, ref.wheel_contacts,
-                                  ref.vehicle_contacts, ref.contact_steps)))
-            elif cmd == "rss":
-                conn.send(("ok", peak_rss_bytes()))
-            elif cmd == "nbytes":
-                conn.send(("ok", ref.state_nbytes()))
-            elif cmd == "close":
-                conn.send(("ok", None))
-                break
-    except Exception as exc:  # report, do not hang the parent
-        import traceback
-        conn.send(("error", f"{exc!r}\n{traceback.format_exc()}"))
-    finally:
-        conn.close()
-
-
-class ChunkedReference:
-    """The batch split into ``processes`` contiguous chunks, each stepped by a
-    :class:`NumpyReference` in its own process. ``step(n)`` returns the wall time
-    from sending the command to the last chunk's reply."""
-
-    def __init__(self, scene, batch, dtype=np.float64, processes: int = 2,
-                 start_method: str | None = None, **kwargs):
-        start_method = start_method or ("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-        ctx = mp.get_context(start_method)
-        self.B = batch.n_vehicles
-        self.chunks = [c for c in np.array_split(np.arange(self.B), max(1, processes)) if len(c)]
-        self.conns, self.procs = [], []
-        for c in self.chunks:
-            parent, child = ctx.Pipe()
-            p = ctx.Process(target=_worker, args=(child, scene, slice_batch(batch, c), dtype, kwargs),
-                            daemon=True)
-            p.start()
-            child.close()
-            self.conns.append(parent)
-            self.procs.append(p)
-        for c in self.conns:
-            self._reply(c)
-
-    @staticmethod
-    def _reply(conn):
-        tag, value = conn.recv()
-        if tag == "error":
-            raise RuntimeError(f"numpy_reference worker failed: {value}")
-        return value
-
-    def _all(self, cmd, args=None):
-        for c, a in zip(self.conns, args or [None] * len(self.conns)):
-            c.send((cmd, a))
-        return [self._reply(c) for c in self.conns]
-
-    def step(self, n_steps: int) -> float:
-        t = time.perf_counter()
-        self._all("step", [int(n_steps)] * len(self.conns))
-        return time.perf_counter() - t
-
-    def body_state(self) -> dict:
-        parts = self._all("state")
-        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-
-    def set_state(self, x, v, L, R):
-        self._all("set_state", [(x[c], v[c], L[c], R[c]) for c in self.chunks])
-
-    def contact_counts(self):
-        return [sum(t) for t in zip(*self._all("contacts"))]
-
-    def peak_rss_bytes(self) -> list[int]:
-        return self._all("rss")
-
-    def state_nbytes(self) -> int:
-        return int(sum(self._all("nbytes")))
-
-    def close(self):
-        if not self.procs:
-            return
-        try:
-            self._all("close")
-        except (EOFError, BrokenPipeError, OSError):
-            pass
-        for p in self.procs:
-            p.join(timeout=10)
-            if p.is_alive():
-                p.terminate()
-                p.join()
-        self.procs, self.conns = [], []
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:
-            pass
-
-
-def run_chunked(scene, batch, n_steps: int, processes: int = 2, dtype=np.float64,
-                start_method: str | None = None, **kwargs) -> dict:
-    """Step ``batch`` ``n_steps`` steps split over ``processes`` processes; return the
-    final ``body_state()`` plus ``wall_s`` (the stepping's wall time, start-up excluded)."""
-    with ChunkedReference(scene, batch, dtype, processes, start_method, **kwargs) as ref:
-        wall = ref.step(n_steps)
-        out = ref.body_state()
-    out["wall_s"] = wall
-    return out

@@ -175,7 +175,7 @@ class LiveRenderer:
     """What ``run --render`` drives: :meth:`frame` after every frame, :meth:`finish` at the end."""
 
     def __init__(self, args, sim, out_dir):
-        from ..scene import SceneError
+        from ..config.scene import SceneError
 
         try:
             opts = options_from_args(args)

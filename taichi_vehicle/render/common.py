@@ -1,7 +1,7 @@
 """What both backends share: line topology, colours, cameras and the time stamp.
 
 Every backend draws the same things from the same data: for each drawn vehicle its
-points ``(n_points, 3)`` in the order of :mod:`taichi_vehicle.builder` (wheel w's rim
+points ``(n_points, 3)`` in the order of :mod:`taichi_vehicle.model.build` (wheel w's rim
 points ``w*n_rim + r``, then the body's 8 axle ends ``4*n_rim + 2*w (+1)``), joined by
 
 - rims: consecutive rim points of each wheel, a closed loop (red in the paper's figure 1),

@@ -62,7 +62,7 @@ def make_backend(name: str, size, topo, mesh_factory, colors, say=print):
     from .ggui import GGUIUnavailable
 
     if name in ("auto", "ggui"):
-        from ..runtime import init
+        from ..sim.runtime import init
         from .ggui import GGUIRenderer, open_window
 
         if not taichi_ready():

@@ -1,8 +1,8 @@
 """The wheels of one step with the spoke dashpots implicit (``run.integrator =
-"implicit_spokes"``): a part of :class:`~taichi_vehicle.step_kernel.StepKernel`, in lane form.
+"implicit_spokes"``): a part of :class:`~taichi_vehicle.sim.kernel.StepKernel`, in lane form.
 
 Every wheel's forces are computed explicitly first (``_wheel_forces``) and kept in a scratch
-field; the coupled backward-Euler solve of :mod:`taichi_vehicle.passes.implicit_spokes`
+field; the coupled backward-Euler solve of :mod:`taichi_vehicle.sim.passes.implicit_spokes`
 then gives each wheel the implicit part of its spoke forces and the body its exact opposite,
 and the wheels are integrated (``_integrate_wheel``)."""
 

@@ -12,8 +12,8 @@ hand out and take ``(n_vehicles, *T)`` NumPy arrays.
 import numpy as np
 import taichi as ti
 
-from .builder import Batch
-from .errors import suggest
+from ..model.build import Batch
+from ..errors import suggest
 
 _NP = {ti.f32: np.float32, ti.f64: np.float64, ti.i32: np.int32, ti.i64: np.int64}
 

@@ -15,7 +15,7 @@ Simulator's fields (``model``, ``state``, ``control``, the record buffers) and s
 import numpy as np
 import taichi as ti
 
-from .builder import BODY
+from ..model.build import BODY
 from .lanes import (bc, cross, dot, fast_cos, fast_sin, load_rows, matTvec, matvec, row, select_rows,
                     store_rows, vec3, zero3)
 from .passes.apply_brake import brake_torque, stopping_torque
@@ -27,7 +27,7 @@ from .passes.eval_springs import spring_force
 from .passes.integrate import angular_velocity, integrate_group
 from .passes.sample_heightmap import sample_heightmap, tile_bound
 from .passes.solve_friction import free_wheel_friction
-from .step_coupled import CoupledWheels
+from .coupled import CoupledWheels
 from .passes.rotate_rigid_groups import orthonormalize, rotate_group
 
 # per-frame record columns: body_com 3, body_vel 3, wheel_spin 4, body_R 9, body_omega 3,
@@ -42,7 +42,7 @@ class StepKernel(CoupledWheels):
     """The kernels of a :class:`~taichi_vehicle.Simulator` (lane form)."""
 
     # ------------------------------------------------------------------ kernels
-    # Everything below is lane form (taichi_vehicle.lanes): one thread steps a pack of
+    # Everything below is lane form (taichi_vehicle.sim.lanes): one thread steps a pack of
     # L vehicles; `pk` indexes packs; L-vectors, (3, L) 3-vectors, (9, L) matrices.
     @ti.func
     def _ground_force(self, pk, q, p, u, frictionless: ti.template()):

@@ -5,9 +5,9 @@ from the origin would not move)."""
 import numpy as np
 import taichi as ti
 
-from .memory import MemoryLimitError, available_bytes, format_bytes
-from .scene import SceneError
-from .step_kernel import RECORD_COLUMNS
+from ..memory import MemoryLimitError, available_bytes, format_bytes
+from ..config.scene import SceneError
+from .kernel import RECORD_COLUMNS
 
 
 def check_dt_resolves(dt: float, fp, source: str = "<scene>") -> None:

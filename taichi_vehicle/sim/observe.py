@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .builder import BODY
+from ..model.build import BODY
+from ..model.placement import ground_numpy
 
 
 def quaternion(R: np.ndarray) -> np.ndarray:
@@ -93,7 +94,6 @@ def heights_at(expr, X, Y, Z0, params, iterations: int = 8, terrain=None) -> np.
     """Heights h(X, Y) of the ground H(x, y, h) = 0 of expression ``expr`` with parameters
     ``params`` (broadcast against X, with the parameters last), by Newton's method along z
     from Z0 on the exact gradient; NaN where it does not converge."""
-    from .placement import ground_numpy
 
     f = ground_numpy(expr, terrain)
     Z = np.array(np.broadcast_to(Z0, np.shape(X)), dtype=float)

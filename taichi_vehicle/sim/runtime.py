@@ -12,7 +12,8 @@ import os
 import platform
 import sys
 
-from .errors import BackendError
+from ..errors import BackendError
+from . import frontend_cache
 
 ARCHS = ("cpu", "cuda", "vulkan")
 _STATE = {"requested": None, "threads": None}
@@ -46,7 +47,6 @@ def init(arch: str = "cpu", fp: int | str = 64, threads: int | None = None, **kw
     CPU, at most ``threads`` threads (default: one per core)."""
     import taichi as ti
 
-    from . import _frontend_cache
 
     fp = str(fp).lstrip("f")
     if fp not in ("32", "64"):
@@ -66,7 +66,7 @@ def init(arch: str = "cpu", fp: int | str = 64, threads: int | None = None, **kw
     # vehicle-steps/s with it, 3.98 M without, tools/lane_study.py), and NaN checks are not
     # optimised away. ``fast_math=True`` is faster for a single vehicle (one lane).
     kwargs.setdefault("fast_math", False)
-    _frontend_cache.apply()          # faster kernel compiles; see its docstring
+    frontend_cache.apply()          # faster kernel compiles; see its docstring
     ti.init(arch=getattr(ti, arch), default_fp=ti.f32 if fp == "32" else ti.f64, **kwargs)
     _STATE["requested"] = arch
     info = runtime_info()

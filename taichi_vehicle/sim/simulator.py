@@ -1,6 +1,6 @@
 """The Simulator: B vehicles advanced by one fused kernel, many substeps per launch.
 
-The kernel is :mod:`taichi_vehicle.step_kernel`; this module holds the host side: the
+The kernel is :mod:`taichi_vehicle.sim.kernel`; this module holds the host side: the
 fields of a batch, launches (kept short enough for Ctrl-C and within Vulkan's loop limit,
 without changing the results), records, controls, observations and resets.
 """
@@ -12,17 +12,18 @@ import time
 import numpy as np
 import taichi as ti
 
-from .builder import Batch, build_batch, pad_knots
+from ..model.build import Batch, build_batch, pad_knots
 from .fields import Control, Lanes, Model, State
-from .ground import ground_module
-from .integrators import INTEGRATORS
+from ..ground import ground_module
+from ..config.integrators import INTEGRATORS
+from .observe import ground_heights, observe
 from .limits import check_dt_resolves, check_positions_resolve, check_records_memory
-from .memory import check_batch_memory
+from ..memory import check_batch_memory
 from .record import Records
-from .scene import Scene, SceneError
-from .errors import suggest
-from .schema import MAX_KNOTS
-from .step_kernel import RECORD_COLUMNS, RECORDS, StepKernel
+from ..config.scene import Scene, SceneError
+from ..errors import suggest
+from ..config.schema import MAX_KNOTS
+from .kernel import RECORD_COLUMNS, RECORDS, StepKernel
 from .spoke_fields import SpokeFields
 from .terrain_field import TerrainField
 
@@ -419,11 +420,9 @@ class Simulator(StepKernel):
                 b.values[key][rows] = v
 
     def observe(self) -> dict:
-        """Observations of every vehicle now: see :func:`taichi_vehicle.observe.observe`."""
-        from .observe import observe
+        """Observations of every vehicle now: see :func:`taichi_vehicle.sim.observe.observe`."""
         return observe(self)
 
     def ground_heights(self, xy_offsets) -> np.ndarray:
-        """(B, n) ground heights around each vehicle: :func:`taichi_vehicle.observe.ground_heights`."""
-        from .observe import ground_heights
+        """(B, n) ground heights around each vehicle: :func:`taichi_vehicle.sim.observe.ground_heights`."""
         return ground_heights(self, xy_offsets)

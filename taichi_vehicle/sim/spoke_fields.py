@@ -1,5 +1,5 @@
 """Fields of the coupled implicit spoke dashpots (``run.integrator = "implicit_spokes"``):
-the constant matrices of :func:`taichi_vehicle.spoke_matrices.coupled_matrices` per vehicle
+the constant matrices of :func:`taichi_vehicle.model.spoke_matrices.coupled_matrices` per vehicle
 (in lanes) and a per-step scratch of each wheel's explicit forces.
 
 Fields:
@@ -16,7 +16,7 @@ import numpy as np
 import taichi as ti
 
 from .fields import Lanes
-from .spoke_matrices import coupled_matrices
+from ..model.spoke_matrices import coupled_matrices
 
 
 @ti.data_oriented

@@ -5,12 +5,13 @@
 drives on (``ground.terrain_index``): ``grid_i`` (B, 6) i32 ``[offset, nx, ny, tile offset, ntx,
 nty]`` and ``grid_f`` (B, 7) ``[x0, y0, 1/dx, 1/dy, dx, dy, hmax]``; ``tiles``: an upper bound of
 the height per tile of 8 x 8 cells (:meth:`TerrainSet.tile_bounds`). The pass that reads them is
-:func:`taichi_vehicle.passes.sample_heightmap.sample_heightmap`.
+:func:`taichi_vehicle.sim.passes.sample_heightmap.sample_heightmap`.
 """
 
 import numpy as np
 import taichi as ti
 
+from ..errors import SceneError
 from .fields import Lanes
 
 
@@ -42,7 +43,6 @@ class TerrainField:
     def load(self, terrain, index) -> None:
         """Copy a TerrainSet's nodes and every vehicle's grid into the fields."""
         if terrain.data.shape[0] > self.capacity or terrain.tiles.shape[0] > self.tile_capacity:
-            from .scene import SceneError
             raise SceneError(f"reload: the terrains need {terrain.data.shape[0]} grid nodes, more than "
                              f"the {self.capacity} this Simulator was made with; make a new Simulator")
         np_dtype = np.float32 if self.dtype == ti.f32 else np.float64

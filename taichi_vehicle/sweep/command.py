@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..cli import add_common, prepare
+from ..cli.common import add_common, prepare
 from ..errors import suggest
 from .metrics import default_cross_x_text
 from .plan import estimate_text, make_plan

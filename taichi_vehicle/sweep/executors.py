@@ -19,7 +19,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-from ..scene import Scene, SceneError, validate
+from ..config.scene import Scene, SceneError, validate
 from .metrics import Reducer
 from .plan import SLICE_FRAMES, Plan, compile_key
 from .spec import SweepError
@@ -36,7 +36,7 @@ class SimCache:
 
     def get(self, scene: Scene, batch: int, per_vehicle: dict):
         """A Simulator loaded with ``per_vehicle``; and the compile time (0 if reused)."""
-        from ..simulator import Simulator
+        from ..sim.simulator import Simulator
 
         key = (compile_key(scene), batch)
         sim = self.sims.get(key)
@@ -138,7 +138,7 @@ _WORKER_LOCK = threading.Lock()
 def _ensure_runtime(arch: str, fp: str) -> SimCache:
     """ti.init once per worker process (again only if arch or precision change)."""
     if _WORKER["runtime"] != (arch, fp):
-        from ..runtime import init
+        from ..sim.runtime import init
         init(arch=arch, fp=fp)
         _WORKER["runtime"] = (arch, fp)
         _WORKER["cache"] = SimCache()

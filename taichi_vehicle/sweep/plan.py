@@ -22,8 +22,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..io import _json_default
-from ..scene import Scene
+from ..config.scene import Scene
+from ..errors import MemoryLimitError, TerrainError
+from ..io import json_default
+from .. import memory
+from ..memory import SWEEP_TERRAIN_BYTES_PER_NODE, format_bytes
+from ..model.build import resolve_values
+from ..terrain import file_shape, grid_shape
 from .metrics import cross_thresholds, metric_names
 from .spec import Points, SweepError, SweepSpec, scene_raw, scene_with
 
@@ -85,7 +90,7 @@ class Plan:
                      "n_points": self.points.n, "points_sha256": self.points.sha256(),
                      "slice_frames": SLICE_FRAMES}
             ident.update(self.spec.identity())
-            self._id = json.loads(json.dumps(ident, default=_json_default))
+            self._id = json.loads(json.dumps(ident, default=json_default))
         return self._id
 
     @property
@@ -170,7 +175,6 @@ def make_plan(scene: Scene, spec: SweepSpec, arch: str = "cpu") -> Plan:
     chunks = plan.chunks
     # the builder's own check of the per-vehicle values (shapes, ranges), on the first
     # chunk of every group, before anything runs (the specs' ranges were checked already)
-    from ..builder import resolve_values
     first = {}
     for c in chunks:
         first.setdefault(c.group, c)
@@ -221,7 +225,6 @@ def _terrain_layout(plan: Plan, gi: int) -> dict | None:
     int per row of the group: which distinct terrain, for procedural ones; None for
     files, all of which every chunk loads), ``nodes`` (grid nodes per distinct terrain)
     and ``fixed`` (nodes every chunk loads: the files)."""
-    from ..terrain import TerrainError, file_shape, grid_shape
 
     g = plan.groups[gi]
     sc = g.scene
@@ -258,7 +261,6 @@ def _distinct_per_chunk(codes: np.ndarray, chunk: int) -> np.ndarray:
 
 def _chunk_bytes(plan: Plan, chunks: list, layouts: dict) -> tuple:
     """(bytes of the largest chunk, its terrains, its terrain bytes) for a chunking."""
-    from ..memory import SWEEP_TERRAIN_BYTES_PER_NODE
 
     size = {}
     for gi in {c.group for c in chunks}:
@@ -285,11 +287,10 @@ def fit_memory(plan: Plan) -> None:
     given, the largest chunk size that fits is chosen (``plan.spec.chunk`` and
     ``plan.chunks`` change; ``plan.chunk_note`` says so); otherwise, or if not even one
     vehicle per chunk fits, MemoryLimitError with both figures."""
-    from ..memory import MemoryLimitError, available_bytes, format_bytes
 
     layouts = {gi: _terrain_layout(plan, gi) for gi in range(len(plan.groups))}
     plan.layouts = layouts
-    have = available_bytes()
+    have = memory.available_bytes()
     if have is None:
         return
     need, n_terr, terr = _chunk_bytes(plan, plan.chunks, layouts)
@@ -330,7 +331,7 @@ def estimate(plan: Plan) -> dict:
 
 
 def estimate_text(plan: Plan) -> str:
-    from ..memory import format_bytes as mib
+    mib = format_bytes
 
     e = estimate(plan)
     terr = (f", of it ~{mib(e['chunk_terrain_bytes'])} for its {e['chunk_terrains']:,} terrain(s)"

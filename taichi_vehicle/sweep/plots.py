@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import atomic_path
-from ..plots import _plt
+from ..analysis.plots import agg_pyplot
 
 
 def _numeric(col: np.ndarray):
@@ -42,7 +42,7 @@ def _cross_label(cols: dict) -> str:
 
 def phase_plot(path, plan, cols: dict, metric: str) -> None:
     """Draw ``metric`` of the assembled results ``cols`` of ``plan`` into ``path``."""
-    plt = _plt()
+    plt = agg_pyplot()
     spec = plan.spec
     vary = spec.vary
     z = np.asarray(cols[metric], dtype=float)

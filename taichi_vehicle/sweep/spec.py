@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import SweepError, suggest
 
-from ..scene import SCHEMA, Key, Scene, SceneError, _set_dotted, check_value, validate
+from ..config.scene import SCHEMA, Key, Scene, SceneError, set_dotted, check_value, validate
 
 
 
@@ -479,6 +479,6 @@ def scene_with(scene: Scene, overrides: dict) -> Scene:
         g.pop("H", None)
         g["params"] = {}
     for k, v in overrides.items():
-        _set_dotted(raw, k, v, f"{scene.source}: sweep value")
+        set_dotted(raw, k, v, f"{scene.source}: sweep value")
     raw["sweep"] = copy.deepcopy(scene.values.get("sweep", {}))
     return validate(raw, scene.source)

@@ -13,6 +13,9 @@ import math
 
 import numpy as np
 
+from ..errors import SceneError
+from ..io import save_npz
+from ..memory import check_batch_memory
 from .cache import cached_terrain
 from .heightmap import (Heightmap, TerrainError, evaluate_packed, file_shape, load_heightmap,
                         pack_terrains)
@@ -71,7 +74,6 @@ class TerrainSet:
     def save(self, path) -> None:
         """Every terrain's heights, extent and source in one .npz (a run folder's
         terrain.npz, which ``taichi-vehicle render`` reads back)."""
-        from ..io import save_npz
         arrays = {f"heights_{i}": hm.heights for i, hm in enumerate(self.heightmaps)}
         arrays["size"] = np.array([hm.size for hm in self.heightmaps])
         arrays["origin"] = np.array([hm.origin for hm in self.heightmaps])
@@ -103,7 +105,7 @@ class TerrainSet:
 
 def terrain_for_batch(scene, values: dict, n: int):
     """``(TerrainSet, index (n,) int)`` for a scene whose ground calls ``heightmap(x, y)``
-    (``values``: the per-vehicle values of :func:`taichi_vehicle.builder.resolve_values`);
+    (``values``: the per-vehicle values of :func:`taichi_vehicle.model.build.resolve_values`);
     raises :class:`taichi_vehicle.SceneError` naming the file or key.
 
     Before any terrain is read or generated, the memory of the batch's vehicles and of its
@@ -111,8 +113,6 @@ def terrain_for_batch(scene, values: dict, n: int):
     ground.resolution) is checked (:func:`taichi_vehicle.memory.check_batch_memory`,
     MemoryLimitError with both figures); afterwards every terrain is checked to be
     representable in the run's precision (:func:`check_precision`)."""
-    from ..memory import check_batch_memory
-    from ..schema import SceneError
 
     g = scene.values["ground"]
     src, rim, precision = scene.source, scene["vehicle.rim_points"], scene["run.precision"]
@@ -237,7 +237,6 @@ def check_precision(ts: TerrainSet, precision: str, keys: dict | None = None) ->
 
 def _whole(values, where: str) -> np.ndarray:
     """Per-vehicle values that must be whole numbers, as int64 (a fractional one is refused)."""
-    from ..schema import SceneError
 
     v = np.asarray(values, dtype=float)
     bad = np.flatnonzero(v != np.round(v))

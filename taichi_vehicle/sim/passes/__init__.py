@@ -1,6 +1,6 @@
 """The passes of one substep, each a ``ti.func`` inlined into the fused kernel.
 
-In the order :mod:`taichi_vehicle.simulator` calls them:
+In the order :mod:`taichi_vehicle.sim.simulator` calls them:
 ``rotate_rigid_groups`` -> ``eval_springs`` -> ``eval_ground_contacts`` ->
 ``apply_drive`` -> ``integrate``.
 """

@@ -1,7 +1,7 @@
 """Pass 5a (``run.integrator = "implicit_spokes"``): the spoke dashpots implicit, the four
 wheels and the body solved together (lane form).
 
-The constant matrices come from :mod:`taichi_vehicle.spoke_matrices` (per vehicle and wheel,
+The constant matrices come from :mod:`taichi_vehicle.model.spoke_matrices` (per vehicle and wheel,
 for the run's dt, in each wheel's axle frame: the body frame turned by the wheel's steering
 angle about z). Per step, with every force computed explicitly first (f_w, f_b):
 
@@ -13,7 +13,7 @@ angle about z). Per step, with every force computed explicitly first (f_w, f_b):
    (the implicit part of its spoke forces), turned back to the world (:func:`wheel_correction`).
 
 The wheel integrates f_w + W_w; the body gets the exact opposite of W_w about its own centre
-(:func:`~taichi_vehicle.passes.implicit_spokes.body_reaction`), so momentum and angular
+(:func:`~taichi_vehicle.sim.passes.implicit_spokes.body_reaction`), so momentum and angular
 momentum are conserved to round-off whatever the matrices. T_w moves a body twist (v, w) in the
 body frame about its centre to the wheel centre c_w in the axle frame: (R^T (v + w x c_w),
 R^T w), R = Rz(steering angle); its transpose moves a wrench (F, T) back: (R F, R T + c_w x R F).

@@ -1,6 +1,6 @@
 """Pass 1: rotate each rigid group by Rodrigues' formula (paper, section 4.1).
 
-Lane form (see :mod:`taichi_vehicle.lanes`): R is a (9, L) lane 3x3 matrix, omega a
+Lane form (see :mod:`taichi_vehicle.sim.lanes`): R is a (9, L) lane 3x3 matrix, omega a
 (3, L) lane 3-vector.
 """
 
