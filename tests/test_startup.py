@@ -108,3 +108,11 @@ def test_warm_start_does_not_import_sympy(tmp_path):
         assert o.returncode == 0, o.stderr
     assert outs[0].stdout.split()[-1] == "SYMPY"         # first: generated with SymPy
     assert outs[1].stdout.split()[-1] == "NO-SYMPY"      # then imported from the cache
+
+
+def test_the_kernel_cache_keeps_the_bundled_kinds(f64):
+    """tv.init sets Taichi's offline cache limit to 1 GiB (its default of 100 MB evicted the
+    kinds of the bundled scenes, and each came back as a cold compile of 10-140 s)."""
+    from taichi_vehicle.sim.runtime import KERNEL_CACHE_BYTES
+    cfg = ti.lang.impl.current_cfg()
+    assert cfg.offline_cache and cfg.offline_cache_max_size_of_files == KERNEL_CACHE_BYTES >= 2**30

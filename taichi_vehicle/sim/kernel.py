@@ -5,12 +5,17 @@ runs every substep with no host round trip and no per-point memory traffic (poin
 positions and velocities are temporaries computed from the group poses; the wheels' state
 stays L1-resident in ``State``), records one frame every ``substeps`` steps into a record
 buffer, and writes its state back at the end of the launch. One substep is the flat list
-of passes in ``_advance``: commands and steering, rotate, springs, ground contacts, drive
-and brake, integrate, divergence check.
+of passes in :meth:`StepKernel.advance`: commands and steering, rotate, springs, ground
+contacts, drive and brake, integrate, divergence check.
 
-:class:`StepKernel` is the kernel half of :class:`taichi_vehicle.Simulator`; it expects the
-Simulator's fields (``model``, ``state``, ``control``, the record buffers) and settings.
+:class:`StepKernel` is built from what it reads and writes, declared in its constructor:
+the compile-time constants (:class:`KernelSpec`), the ground's generated functions, the
+lanes, the Model, State and Control fields, the frame buffers (:class:`FrameBuffers`) and,
+by scheme and ground, the coupled spokes' fields and the terrains' fields. The host side
+(:class:`~taichi_vehicle.sim.simulator.Simulator`) owns one and launches it.
 """
+
+from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
@@ -37,9 +42,62 @@ RECORDS = {"body_com": 3, "body_vel": 3, "wheel_spin": 4, "body_R": 9, "body_ome
 RECORD_COLUMNS = sum(RECORDS.values())
 
 
+@dataclass(frozen=True)
+class KernelSpec:
+    """The compile-time constants of the fused kernel (``ti.static``): what it is compiled for.
+
+    n_rim: rim points per wheel; fast: polynomial sin/cos (float32 runs); split_rotation,
+    implicit_spokes, implicit_friction: the scheme's traits (config/integrators.py);
+    spread: loop iterations per pack (at least 16 blocks of 512, see ``advance``);
+    branch_free: the ground contact computed in every lane and masked (cheap gradients,
+    several lanes); heightmap: the ground calls heightmap(x, y); pure_heightmap: H is
+    exactly z - heightmap(x, y)."""
+
+    n_rim: int
+    fast: bool
+    split_rotation: bool
+    implicit_spokes: bool
+    implicit_friction: bool
+    spread: int
+    branch_free: bool
+    heightmap: bool
+    pure_heightmap: bool
+
+
+@ti.data_oriented
+class FrameBuffers:
+    """The per-launch frame records, lane fields of ``(frames, n_packs, width)``: com (3),
+    vel (3), spin (4), R (9), omega (3), fn (4), in the order and widths of ``RECORDS``."""
+
+    def __init__(self, lanes, dtype, frames: int):
+        F = (lambda w: ti.Vector.field(lanes.L, dtype, (frames, lanes.n_packs, w)))
+        self.frames = int(frames)
+        self.com, self.vel, self.spin, self.R, self.omega, self.fn = (F(w) for w in RECORDS.values())
+
+
 @ti.data_oriented
 class StepKernel(CoupledWheels):
-    """The kernels of a :class:`~taichi_vehicle.Simulator` (lane form)."""
+    """The fused step and its helper kernels (lane form), over the fields it is given.
+
+    ``spec``: :class:`KernelSpec`; ``ground``: the ground's generated module
+    (``ground_prep``, ``ground_H``, ``ground_H_grad``); ``lanes``: the batch's
+    :class:`~taichi_vehicle.sim.lanes.Lanes`; ``dtype``: ti.f32 or ti.f64; ``model``,
+    ``state``, ``control``: the batch's fields; ``frames``: :class:`FrameBuffers`;
+    ``spokes``: :class:`~taichi_vehicle.sim.spoke_fields.SpokeFields` (implicit spokes
+    only); ``terrain``: :class:`~taichi_vehicle.sim.terrain_field.TerrainField` (heightmap
+    grounds only)."""
+
+    def __init__(self, spec: KernelSpec, ground, lanes, dtype, model, state, control, frames: FrameBuffers,
+                 spokes=None, terrain=None):
+        self.spec, self.lanes, self.dtype = spec, lanes, dtype
+        self.model, self.state, self.control, self.spokes, self.terrain = model, state, control, spokes, terrain
+        self.n_vehicles, self.n_rim, self.fast = lanes.n_vehicles, spec.n_rim, spec.fast
+        self._split_rotation, self._implicit_spokes = spec.split_rotation, spec.implicit_spokes
+        self._implicit_friction, self._spread = spec.implicit_friction, spec.spread
+        self._branch_free, self._heightmap, self._pure_heightmap = spec.branch_free, spec.heightmap, spec.pure_heightmap
+        self._ground_prep, self._ground_H, self._ground_H_grad = ground.ground_prep, ground.ground_H, ground.ground_H_grad
+        self._rec_com, self._rec_vel, self._rec_spin = frames.com, frames.vel, frames.spin
+        self._rec_R, self._rec_omega, self._rec_fn = frames.R, frames.omega, frames.fn
 
     # ------------------------------------------------------------------ kernels
     # Everything below is lane form (taichi_vehicle.sim.lanes): one thread steps a pack of
@@ -235,7 +293,7 @@ class StepKernel(CoupledWheels):
         return dot(vn, vn)
 
     @ti.kernel
-    def _advance(self, n_frames: ti.i32, substeps: ti.i32, dt: float, step0: ti.i64, close_last: ti.i32):
+    def advance(self, n_frames: ti.i32, substeps: ti.i32, dt: float, step0: ti.i64, close_last: ti.i32):
         """``n_frames`` frames of ``substeps`` steps each, recorded into the record buffers;
         with ``close_last`` = 0 the last frame is left open (not recorded, orientations not
         re-orthonormalised), so a long frame can be split over several launches with the
@@ -351,7 +409,7 @@ class StepKernel(CoupledWheels):
                 s.steer_angle[pk] = steer
 
     @ti.kernel
-    def _write_points(self):
+    def write_points(self):
         """State.X <- world positions of every point (for recording and rendering)."""
         m, s = self.model, self.state
         for pk, w, r in ti.ndrange(self.lanes.n_packs, 4, self.n_rim):
@@ -378,7 +436,7 @@ class StepKernel(CoupledWheels):
                     for j in ti.static(range(self.lanes.L)):
                         out[f, pk, c0 + c, j] = bufs[b][f, pk, c][j]
 
-    def _copy_out(self, k: int) -> dict:
+    def copy_out(self, k: int) -> dict:
         """Records of the last launch's k frames, batch axis second: (k, B, ...)."""
         P, L = self.lanes.n_packs, self.lanes.L
         dt = np.float32 if self.dtype == ti.f32 else np.float64

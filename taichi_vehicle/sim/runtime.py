@@ -42,6 +42,10 @@ def check_backend(arch: str, fp: str) -> None:
                            "arithmetic (it fails on cos/sqrt of f64); use --fp 32 or --arch cpu")
 
 
+#: the size Taichi's offline kernel cache may grow to before it evicts (least recently used)
+KERNEL_CACHE_BYTES = 2**30            # Taichi takes a 32-bit int here
+
+
 def init(arch: str = "cpu", fp: int | str = 64, threads: int | None = None, **kwargs) -> None:
     """``ti.init`` with the chosen backend, default float precision (32 or 64) and, on the
     CPU, at most ``threads`` threads (default: one per core)."""
@@ -66,6 +70,10 @@ def init(arch: str = "cpu", fp: int | str = 64, threads: int | None = None, **kw
     # vehicle-steps/s with it, 3.98 M without, tools/lane_study.py), and NaN checks are not
     # optimised away. ``fast_math=True`` is faster for a single vehicle (one lane).
     kwargs.setdefault("fast_math", False)
+    # Taichi's offline cache of compiled kernels (~/.cache/taichi) evicts past 100 MB by
+    # default, less than the kinds of the bundled scenes and tests need (one scheme's kernel
+    # is 1-6 MB per lane width and precision): a cold compile costs 10-140 s, so keep 1 GiB
+    kwargs.setdefault("offline_cache_max_size_of_files", KERNEL_CACHE_BYTES)
     frontend_cache.apply()          # faster kernel compiles; see its docstring
     ti.init(arch=getattr(ti, arch), default_fp=ti.f32 if fp == "32" else ti.f64, **kwargs)
     _STATE["requested"] = arch

@@ -23,7 +23,7 @@ from .record import Records
 from ..config.scene import Scene, SceneError
 from ..errors import suggest
 from ..config.schema import MAX_KNOTS
-from .kernel import RECORD_COLUMNS, RECORDS, StepKernel
+from .kernel import RECORD_COLUMNS, RECORDS, FrameBuffers, KernelSpec, StepKernel
 from .spoke_fields import SpokeFields
 from .terrain_field import TerrainField
 
@@ -61,7 +61,6 @@ def current_fp():
     return ti.lang.impl.get_runtime().default_fp
 
 
-@ti.data_oriented
 def _count(n, what: str) -> int:
     """``n`` as a Python int (numpy integers too); a float, bool or negative count is refused."""
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
@@ -80,7 +79,7 @@ def _far_keys(scene: Scene) -> str:
     return " (" + ", ".join(keys) + ")"
 
 
-class Simulator(StepKernel):
+class Simulator:
     """B vehicles of one scene, each with its own parameters.
 
     ``per_vehicle`` maps any per-vehicle scene key (``Scene.per_vehicle_keys()``,
@@ -118,47 +117,41 @@ class Simulator(StepKernel):
         self._per_vehicle = {k: np.array(v, dtype=float) for k, v in (per_vehicle or {}).items()}
         self.n_vehicles = self.batch.n_vehicles
         self.n_rim = self.batch.n_rim
-        self.fast = fp == ti.f32       # polynomial sin/cos (~1e-7) in float32 runs
         self.integrator = scene["run.integrator"]   # compile-time choice (ti.static)
         traits = INTEGRATORS[self.integrator]       # what the scheme changes (compile time)
-        self._split_rotation = traits["split_rotation"]
-        self._implicit_spokes = traits["implicit_spokes"]
-        self._implicit_friction = traits["implicit_friction"]
         self.lanes = Lanes(self.n_vehicles, lanes or default_lanes(self.n_vehicles, fp))
-        # at least 16 blocks of 512 loop iterations (see _advance)
-        self._spread = int(min(512, max(1, -(-16 * 512 // self.lanes.n_packs))))
         self.model = Model(self.batch, fp, self.lanes)
         self.state = State(self.batch, fp, self.lanes)
         self.control = Control(self.batch, fp, self.lanes)
-        g = ground_module(scene.ground_expr, fast_trig=self.fast)
-        self._ground_prep, self._ground_H, self._ground_H_grad = g.ground_prep, g.ground_H, g.ground_H_grad
-        # (one vehicle per thread predicts the branch well: there it is faster, 0.10 against
-        # 0.13 s for the plain-ground scene). Not for heightmaps: their H is cheap but getting
-        # h is not, and the contact of every point cost them 0.45 of the expression cosine's
-        # rate against 0.73 with the branch (docs/TERRAIN.md)
-        self._branch_free = g.CHEAP_GRADIENT and self.lanes.L > 1 and not g.USES_HEIGHTMAP
+        fast = fp == ti.f32            # polynomial sin/cos (~1e-7) in float32 runs
+        g = ground_module(scene.ground_expr, fast_trig=fast)
+        heightmap = bool(g.USES_HEIGHTMAP)
         # a ground calling heightmap(x, y): the batch's terrains in fields (terrain_field.py)
-        self._heightmap = bool(g.USES_HEIGHTMAP)
-        self._pure_heightmap = self._heightmap and scene.ground_expr.pure_heightmap
         self.terrain = (TerrainField(self.batch.terrain, self.batch.terrain_index, fp, self.lanes)
-                        if self._heightmap else None)
+                        if heightmap else None)
         self.dt = float(scene["run.dt"])
         self.steps_per_frame = scene.steps_per_frame
         self.step_count = 0
         # implicit spokes: the coupled solve's constant matrices for this dt (spoke_fields.py)
         self.spokes = (SpokeFields(self.batch, self.dt, fp, self.lanes, traits["spoke_theta"])
-                       if self._implicit_spokes else None)
+                       if traits["implicit_spokes"] else None)
         bytes_per_frame = self.lanes.n_packs * self.lanes.L * RECORD_COLUMNS * np.dtype(np.float64).itemsize
         self.max_chunk = int(max(1, min(4096, _RECORD_BYTES // bytes_per_frame)))
-        C = self.max_chunk
-        self._rec_com = ti.Vector.field(self.lanes.L, fp, (C, self.lanes.n_packs, 3))
-        self._rec_vel = ti.Vector.field(self.lanes.L, fp, (C, self.lanes.n_packs, 3))
-        self._rec_spin = ti.Vector.field(self.lanes.L, fp, (C, self.lanes.n_packs, 4))
-        self._rec_R = ti.Vector.field(self.lanes.L, fp, (C, self.lanes.n_packs, 9))
-        self._rec_omega = ti.Vector.field(self.lanes.L, fp, (C, self.lanes.n_packs, 3))
-        self._rec_fn = ti.Vector.field(self.lanes.L, fp, (C, self.lanes.n_packs, 4))
+        spec = KernelSpec(
+            n_rim=self.n_rim, fast=fast, split_rotation=traits["split_rotation"],
+            implicit_spokes=traits["implicit_spokes"], implicit_friction=traits["implicit_friction"],
+            # at least 16 blocks of 512 loop iterations (see StepKernel.advance)
+            spread=int(min(512, max(1, -(-16 * 512 // self.lanes.n_packs)))),
+            # (one vehicle per thread predicts the branch well: there it is faster, 0.10
+            # against 0.13 s for the plain-ground scene). Not for heightmaps: their H is cheap
+            # but getting h is not, and the contact of every point cost them 0.45 of the
+            # expression cosine's rate against 0.73 with the branch (docs/TERRAIN.md)
+            branch_free=bool(g.CHEAP_GRADIENT and self.lanes.L > 1 and not heightmap),
+            heightmap=heightmap, pure_heightmap=heightmap and scene.ground_expr.pure_heightmap)
+        self.kernel = StepKernel(spec, g, self.lanes, fp, self.model, self.state, self.control,
+                                 FrameBuffers(self.lanes, fp, self.max_chunk), self.spokes, self.terrain)
         self._rate = None          # measured vehicle-steps per second of the last launches
-        # loop iterations of _advance per substep and per frame (exit tests included, no
+        # loop iterations of StepKernel.advance per substep and per frame (exit tests included, no
         # loop unrolled), for the Vulkan launch limit; None: no limit
         self._step_loops = 1 + 5 + 5 + 4 * (self.n_rim + 1) + 4
         self._frame_loops = 12
@@ -170,9 +163,9 @@ class Simulator(StepKernel):
     # ------------------------------------------------------------------ host API
     def compile(self) -> None:
         """Compile the kernels now (a launch that advances nothing)."""
-        self._advance(0, 1, self.dt, self.step_count, 1)
-        self._write_points()
-        self._copy_out(1)                     # compiles the copy-out kernels too
+        self.kernel.advance(0, 1, self.dt, self.step_count, 1)
+        self.kernel.write_points()
+        self.kernel.copy_out(1)                     # compiles the copy-out kernels too
         self.state.X.to_numpy()
 
     @property
@@ -184,7 +177,7 @@ class Simulator(StepKernel):
             raise ValueError(f"a launch of {n_frames} x {substeps} steps after {self.step_count}: at most "
                              f"{MAX_LAUNCH_STEPS} a launch and {MAX_STEPS} in all")
         t = time.perf_counter()
-        self._advance(n_frames, substeps, self.dt, self.step_count, int(close_last))
+        self.kernel.advance(n_frames, substeps, self.dt, self.step_count, int(close_last))
         ti.sync()
         elapsed = time.perf_counter() - t
         self.step_count += n_frames * substeps
@@ -249,7 +242,7 @@ class Simulator(StepKernel):
                 self._launch_frame(substeps)
             else:
                 self._launch(k, substeps)
-            recs = self._copy_out(k)
+            recs = self.kernel.copy_out(k)
             for key, arr in recs.items():
                 out[key].append(arr)
             done += k
@@ -297,7 +290,7 @@ class Simulator(StepKernel):
 
     def points(self) -> np.ndarray:
         """(B, n_points, 3) world positions of every point now."""
-        self._write_points()
+        self.kernel.write_points()
         return self.state.points()
 
     def body_state(self) -> dict:
