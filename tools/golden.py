@@ -5,6 +5,7 @@ layout, a compile-sharing scheme).
 
     python tools/golden.py save DIR [--quick] [--steps N]      # before the change
     python tools/golden.py compare DIR [--quick] [--steps N]   # after: exit 1 on any difference
+    python tools/golden.py save DIR --quick --fps 32 --lanes widest   # a part: f32, 8 lanes
 
 Each run is a batch of 3 vehicles (start spins 0, +2 and -1 rad/s relative to the scene's,
 so the lanes differ) stepped ``--steps`` steps at the scheme's time step (the scene's own for
@@ -34,13 +35,24 @@ SCHEMES = ("semi_implicit_euler", "split_euler", "implicit_spokes", "implicit_fr
 KEYS = ("x", "v", "L", "R", "status")
 
 
-def cases(quick: bool, fp: int) -> list[tuple[str, str, int]]:
-    """(scene, scheme, lanes) to run at precision ``fp``."""
-    from taichi_vehicle.config.scene import SCENES_DIR
+def _package():
+    """(the bundled scenes' folder, ``recommended``) from this checkout's package, also from a
+    checkout of before the layered layout (issue 18), so goldens taken there compare here."""
+    try:
+        from taichi_vehicle.config.integrators import recommended
+        from taichi_vehicle.config.scene import SCENES_DIR
+    except ImportError:
+        from taichi_vehicle.integrators import recommended
+        from taichi_vehicle.scene import SCENES_DIR
+    return SCENES_DIR, recommended
 
-    scenes = sorted(p.stem for p in SCENES_DIR.glob("*.toml"))
+
+def cases(quick: bool, fp: int, lanes_choice: str = "") -> list[tuple[str, str, int]]:
+    """(scene, scheme, lanes) to run at precision ``fp``; ``lanes_choice``: "1", "widest" or
+    "" (both; 1 only with ``quick``)."""
+    scenes = sorted(p.stem for p in _package()[0].glob("*.toml"))
     widest = 8 if fp == 32 else 2
-    lanes = (1,) if quick else (1, widest)
+    lanes = {"1": (1,), "widest": (widest,)}.get(lanes_choice, (1,) if quick else (1, widest))
     out = []
     for L in lanes:
         if not quick:
@@ -50,14 +62,14 @@ def cases(quick: bool, fp: int) -> list[tuple[str, str, int]]:
     return out
 
 
-def run_precision(fp: int, quick: bool, steps: int) -> dict:
+def run_precision(fp: int, quick: bool, steps: int, lanes_choice: str = "") -> dict:
     """Every case at precision ``fp``: {case name: {key: array}} (in this process)."""
     import taichi_vehicle as tv
-    from taichi_vehicle.config.integrators import recommended
+    recommended = _package()[1]
 
     tv.init(arch="cpu", fp=fp)
     sims, out = {}, {}
-    for scene, scheme, L in cases(quick, fp):
+    for scene, scheme, L in cases(quick, fp, lanes_choice):
         sc = tv.load_scene(scene, {"run.precision": f"f{fp}"})
         over = {"run.integrator": scheme}
         if scheme != "semi_implicit_euler":
@@ -83,18 +95,20 @@ def run_precision(fp: int, quick: bool, steps: int) -> dict:
 
 
 def _child(args) -> int:
-    res = run_precision(args.fp, args.quick, args.steps)
+    res = run_precision(args.fp, args.quick, args.steps, args.lanes)
     flat = {f"{case}|{k}": v for case, d in res.items() for k, v in d.items()}
     np.savez(args.to, **flat)
     return 0
 
 
-def collect(quick: bool, steps: int, tmp: Path) -> dict:
-    """Every case at both precisions (float64 only with ``quick``), one subprocess each."""
+def collect(quick: bool, steps: int, tmp: Path, fps=None, lanes: str = "") -> dict:
+    """Every case at both precisions (float64 only with ``quick``; ``fps`` to choose), one
+    subprocess each."""
     out = {}
-    for fp in ((64,) if quick else (64, 32)):
+    for fp in (fps or ((64,) if quick else (64, 32))):
         f = tmp / f"golden_f{fp}.npz"
-        cmd = [sys.executable, __file__, "_child", "--fp", str(fp), "--steps", str(steps), "--to", str(f)]
+        cmd = [sys.executable, __file__, "_child", "--fp", str(fp), "--steps", str(steps), "--to", str(f),
+               "--lanes", lanes]
         if quick:
             cmd.append("--quick")
         subprocess.run(cmd, check=True)
@@ -125,6 +139,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--fp", type=int, choices=(32, 64), default=64)
+    ap.add_argument("--fps", default="", help="precisions to run, e.g. 32 (default: 64,32; 64 with --quick)")
+    ap.add_argument("--lanes", default="", choices=("", "1", "widest"), help="lane widths (default: both)")
     ap.add_argument("--to", type=Path)
     args = ap.parse_args(argv)
     if args.action == "_child":
@@ -132,8 +148,11 @@ def main(argv=None) -> int:
     if args.dir is None:
         ap.error("DIR is needed")
     args.dir.mkdir(parents=True, exist_ok=True)
-    now = collect(args.quick, args.steps, args.dir)
-    name = args.dir / f"golden{'_quick' if args.quick else ''}_{args.steps}.npz"
+    fps = tuple(int(f) for f in args.fps.split(",") if f) or None
+    now = collect(args.quick, args.steps, args.dir, fps, args.lanes)
+    tag = "".join(["_quick" if args.quick else "", f"_f{args.fps.replace(',', '-')}" if fps else "",
+                   f"_L{args.lanes}" if args.lanes else ""])
+    name = args.dir / f"golden{tag}_{args.steps}.npz"
     if args.action == "save":
         np.savez(name, **now)
         (args.dir / "golden.json").write_text(json.dumps({"runs": len(now), "steps": args.steps,

@@ -12,7 +12,7 @@ hand out and take ``(n_vehicles, *T)`` NumPy arrays.
 import numpy as np
 import taichi as ti
 
-from ..model.build import Batch
+from ..model.build import CONTROL_RANGE, CONTROLS, Batch
 from ..errors import suggest
 
 _NP = {ti.f32: np.float32, ti.f64: np.float64, ti.i32: np.int32, ti.i64: np.int64}
@@ -333,8 +333,8 @@ class Control:
       drive_mode: (B,) i32 0 about the axle with reaction on the body, 1 external about world +y
     """
 
-    NAMES = ("throttle", "brake", "steer")
-    RANGES = {"throttle": (-1.0, 1.0), "brake": (0.0, 1.0), "steer": (-1.0, 1.0)}
+    NAMES = CONTROLS                 # the schedules' rows (model/build.py)
+    RANGES = CONTROL_RANGE
 
     def __init__(self, batch: Batch, dtype, lanes: Lanes):
         self.lanes = lanes
