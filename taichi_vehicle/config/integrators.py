@@ -13,8 +13,8 @@ accuracy and cost of each: docs/ACCURACY.md (``python tools/accuracy.py``).
   creep at a speed proportional to dt, 0.18 m in 5 s at dt = 1e-3; docs/ACCURACY.md.)
 - ``implicit_spokes``: ``split_euler`` with the spoke dashpots between the wheels and the body
   implicit (backward Euler), the four wheels and the body solved together with constant
-  matrices precomputed for the run's dt (spoke_matrices.py, passes/implicit_spokes.py,
-  step_coupled.py): stable beyond the explicit dashpot bound on damped scenes.
+  matrices precomputed for the run's dt (model/spoke_matrices.py, sim/passes/implicit_spokes.py,
+  sim/coupled.py): stable beyond the explicit dashpot bound on damped scenes.
 - ``implicit_friction``: ``split_euler`` with the rims' Coulomb friction solved per wheel at the
   velocity level (passes/solve_friction.py): the tangential impulse that brings the wheel's
   contact point to rest at the end of the step, given every other force on the wheel in it,

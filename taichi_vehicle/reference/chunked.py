@@ -87,7 +87,7 @@ class ChunkedReference:
     def _reply(conn):
         tag, value = conn.recv()
         if tag == "error":
-            raise RuntimeError(f"numpy_reference worker failed: {value}")
+            raise RuntimeError(f"NumPy reference worker failed: {value}")
         return value
 
     def _all(self, cmd, args=None):
