@@ -24,9 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import suggest
 from ..config.scene import SCHEMA, Key, Scene
-from ..errors import SceneError
+from ..errors import SceneError, suggest
 from ..terrain import terrain_for_batch
 from .placement import ground_contact_shift
 

@@ -107,12 +107,12 @@ class Simulator:
         self.dtype = fp
         B = int(n_vehicles if n_vehicles is not None else scene["run.vehicles"])
         check_batch_memory(B, scene["vehicle.rim_points"], f"{scene.source}: ")
+        check_dt_resolves(float(scene["run.dt"]), fp, scene.source)      # before building anything
         self.batch: Batch = build_batch(scene, n_vehicles, per_vehicle)
         if knots is not None:
             if isinstance(knots, bool) or not isinstance(knots, (int, np.integer)) or not 1 <= knots <= MAX_KNOTS:
                 raise ValueError(f"Simulator: knots = {knots!r}: expected a whole number from 1 to {MAX_KNOTS}")
             pad_knots(self.batch, max(int(knots), self.batch.schedule_t.shape[2]))
-        check_dt_resolves(float(scene["run.dt"]), fp, scene.source)
         check_positions_resolve(self.batch.x, float(scene["run.dt"]), fp, scene.source, _far_keys(scene))
         self._per_vehicle = {k: np.array(v, dtype=float) for k, v in (per_vehicle or {}).items()}
         self.n_vehicles = self.batch.n_vehicles
@@ -309,8 +309,8 @@ class Simulator:
                 or scene["run.integrator"] != self.integrator):
             raise SceneError("reload: ground.H, vehicle.rim_points, run.precision and run.integrator "
                              "cannot change")
-        batch = build_batch(scene, self.n_vehicles, per_vehicle)
         check_dt_resolves(float(scene["run.dt"]), self.dtype, scene.source)
+        batch = build_batch(scene, self.n_vehicles, per_vehicle)
         check_positions_resolve(batch.x, float(scene["run.dt"]), self.dtype, scene.source, _far_keys(scene))
         pad_knots(batch, self.control.n_knots, "reload: ")
         self.scene, self.batch = scene, batch
