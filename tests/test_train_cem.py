@@ -1,4 +1,4 @@
-"""tools/train_cem.py, smoke test: two CEM iterations of a tiny population over a short
+"""examples/train_cem.py, smoke test: two CEM iterations of a tiny population over a short
 horizon give a finite learning curve, the final checks and the plot."""
 
 import importlib.util
@@ -10,7 +10,7 @@ import pytest
 
 import taichi_vehicle as tv
 
-TOOL = Path(__file__).resolve().parent.parent / "tools" / "train_cem.py"
+TOOL = Path(__file__).resolve().parent.parent / "examples" / "train_cem.py"
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,8 @@
 """Cold and warm compile times of the fused kernel, per integration scheme and lane width:
 the wall time from ``Simulator(...)`` to the end of its first step, in a fresh process with an
-empty Taichi offline cache (cold), then again in another fresh process on the cache the first
-one filled (warm), and a second Simulator of the same kind in the same process (second).
+empty Taichi offline cache (cold), then in another fresh process on the cache the first one
+filled, with another batch size (warm: 2 B + 3 vehicles), and a second Simulator of the same
+kind in the first process, also with another batch size (second: B + 5 vehicles).
 
     python tools/compile_times.py [--schemes A,B] [--lanes 1,8] [--fp 32] [--vehicles 64]
                                   [--scene downward_slope] [--json out.json]
@@ -32,7 +33,7 @@ t1 = time.perf_counter()
 sim = tv.Simulator(sc, n_vehicles=B, lanes=lanes)
 sim.step(1)
 t2 = time.perf_counter()
-again = tv.Simulator(sc, n_vehicles=B, lanes=lanes)
+again = tv.Simulator(sc, n_vehicles=B + 5, lanes=lanes)
 again.step(1)
 t3 = time.perf_counter()
 print(json.dumps({"first_s": t2 - t1, "second_s": t3 - t2, "import_s": t1 - t0}))
@@ -63,7 +64,7 @@ def main(argv=None) -> int:
             with tempfile.TemporaryDirectory(prefix="tv-kernel-cache-") as cache:
                 t = time.perf_counter()
                 cold = measure(scheme, lanes, args.fp, args.vehicles, args.scene, cache)
-                warm = measure(scheme, lanes, args.fp, args.vehicles, args.scene, cache)
+                warm = measure(scheme, lanes, args.fp, 2 * args.vehicles + 3, args.scene, cache)
                 row = {"scheme": scheme, "lanes": lanes, "fp": args.fp, "B": args.vehicles,
                        "cold_s": cold["first_s"], "warm_s": warm["first_s"], "second_s": cold["second_s"],
                        "wall_s": time.perf_counter() - t}

@@ -25,6 +25,7 @@ import argparse
 import json
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -101,20 +102,24 @@ def _child(args) -> int:
     return 0
 
 
-def collect(quick: bool, steps: int, tmp: Path, fps=None, lanes: str = "") -> dict:
+def collect(quick: bool, steps: int, fps=None, lanes: str = "") -> dict:
     """Every case at both precisions (float64 only with ``quick``; ``fps`` to choose), one
-    subprocess each."""
+    subprocess each (its results pass through a temporary folder, never the goldens')."""
     out = {}
-    for fp in (fps or ((64,) if quick else (64, 32))):
-        f = tmp / f"golden_f{fp}.npz"
-        cmd = [sys.executable, __file__, "_child", "--fp", str(fp), "--steps", str(steps), "--to", str(f),
-               "--lanes", lanes]
-        if quick:
-            cmd.append("--quick")
-        subprocess.run(cmd, check=True)
-        with np.load(f) as z:
-            out.update({k: z[k] for k in z.files})
+    with tempfile.TemporaryDirectory() as tmp:
+        for fp in (fps or ((64,) if quick else (64, 32))):
+            out.update(_collect_one(fp, quick, steps, lanes, Path(tmp) / f"golden_f{fp}.npz"))
     return out
+
+
+def _collect_one(fp: int, quick: bool, steps: int, lanes: str, f: Path) -> dict:
+    cmd = [sys.executable, __file__, "_child", "--fp", str(fp), "--steps", str(steps), "--to", str(f),
+           "--lanes", lanes]
+    if quick:
+        cmd.append("--quick")
+    subprocess.run(cmd, check=True)
+    with np.load(f) as z:
+        return {k: z[k] for k in z.files}
 
 
 def compare(saved: dict, now: dict) -> list[str]:
@@ -149,7 +154,7 @@ def main(argv=None) -> int:
         ap.error("DIR is needed")
     args.dir.mkdir(parents=True, exist_ok=True)
     fps = tuple(int(f) for f in args.fps.split(",") if f) or None
-    now = collect(args.quick, args.steps, args.dir, fps, args.lanes)
+    now = collect(args.quick, args.steps, fps, args.lanes)
     tag = "".join(["_quick" if args.quick else "", f"_f{args.fps.replace(',', '-')}" if fps else "",
                    f"_L{args.lanes}" if args.lanes else ""])
     name = args.dir / f"golden{tag}_{args.steps}.npz"

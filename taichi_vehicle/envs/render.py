@@ -13,7 +13,7 @@ COLORS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e3
 def ground_height_grid(scene, params, X, Y, iterations: int = 8):
     """Heights h(X, Y) of the ground H(x, y, h) = 0 with parameters ``params`` (P,), by
     Newton along z (NaN where it fails)."""
-    from taichi_vehicle.sim.observe import heights_at
+    from taichi_vehicle.sim.heights import heights_at       # (Taichi only when drawn)
     return heights_at(scene.ground_expr, X, Y, 0.0, np.asarray(params, dtype=float)[None, None, :], iterations)
 
 

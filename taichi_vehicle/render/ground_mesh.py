@@ -27,41 +27,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..ground import numpy_function, parse_ground
+from ..sim.heights import surface_z
 from .common import GROUND_HIGH, GROUND_LOW
 
 SPACINGS = (0.0625, 0.125, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
-
-
-def surface_z(fn, p, x, y, z_lo, z_hi, n_scan: int = 96, n_bisect: int = 30):
-    """z (NaN where none) of the highest H > 0 -> H <= 0 crossing below z_hi, down to z_lo,
-    at every (x, y) (equal-shape arrays); ``fn`` is a :func:`numpy_function`."""
-    x, y = np.asarray(x, dtype=float).ravel(), np.asarray(y, dtype=float).ravel()
-    N = x.size
-    zs = np.linspace(z_hi, z_lo, n_scan + 1)
-    H = lambda z: fn(x, y, z, p)[0]   # noqa: E731
-    above = np.full(N, np.nan)
-    below = np.full(N, np.nan)
-    found = np.zeros(N, dtype=bool)
-    with np.errstate(all="ignore"):
-        h_prev = H(np.full(N, zs[0]))
-        for k in range(1, len(zs)):
-            h = H(np.full(N, zs[k]))
-            hit = ~found & (h_prev > 0) & (h <= 0)
-            above[hit], below[hit] = zs[k - 1], zs[k]
-            found |= hit
-            h_prev = h
-            if found.all():
-                break
-        a, b = above[found], below[found]
-        xf, yf = x[found], y[found]
-        for _ in range(n_bisect):
-            m = 0.5 * (a + b)
-            pos = fn(xf, yf, m, p)[0] > 0
-            a = np.where(pos, m, a)
-            b = np.where(pos, b, m)
-    z = np.full(N, np.nan)
-    z[found] = 0.5 * (a + b)
-    return z
 
 
 class GroundMesh:

@@ -17,9 +17,9 @@ from .passes.solve_friction import held_wheel_friction
 @ti.data_oriented
 class CoupledWheels:
     @ti.func
-    def _wheel_turn(self, pk, w, steer):
+    def _wheel_turn(self, d: ti.template(), pk, w, steer):
         """cos and sin of wheel ``w``'s steering angle (1, 0 when it does not steer)."""
-        m = self.model
+        m = d.m
         c, sn = steer * 0.0 + 1.0, steer * 0.0
         if (steer != 0.0).any():
             dw = wheel_angle(steer, m.kingpin[pk, w, 1], m.wheelbase[pk], m.ackermann[pk], m.wheel_steered[pk, w])
@@ -29,19 +29,24 @@ class CoupledWheels:
         return c, sn
 
     @ti.func
-    def _coupled_wheels(self, pk, q, dt, xb, vb, wb, Rb, alive, steer, throttle, brake, Fb, Tb, ok,
-                        deepest, vmax2):
-        m, s, sp = self.model, self.state, self.spokes
+    def _coupled_wheels(self, d: ti.template(), pk, q, dt, xb, vb, wb, Rb, alive, steer, throttle, brake, push, ok,
+                        vmax2):
+        """Stage 4 with the spoke dashpots implicit: the wheels' explicit forces, the coupled
+        solve, each wheel's implicit spoke forces and its integration; the push on the body
+        with its wheels' part added, and ``ok`` false in lanes whose wheel ran away."""
+        m, s, sp = d.m, d.s, d.sp
+        Fb, Tb, deepest = push.F, push.T, push.deepest
         h = vmax2 * 0.0 + dt
         S = load_rows(sp.M_b, (pk,), 36)
         rhs = ti.Matrix.rows([h * 0.0] * 6)
         for w in range(4):
-            Fw, Tw, Fs, Ts, dw, fn_sum, Rw, n_sum, r_sum, brk = self._wheel_forces(pk, q, w, dt, xb, vb, wb, Rb,
-                                                                                    steer, throttle, brake)
+            wf = self._wheel_forces(d, pk, q, w, dt, xb, vb, wb, Rb, steer, throttle, brake)
+            Fw, Tw, Fs, Ts, dw, fn_sum, Rw = wf.F, wf.T, wf.Fs, wf.Ts, wf.deepest, wf.fn, wf.R
+            n_sum, r_sum, brk = wf.n_sum, wf.r_sum, wf.brake
             deepest = ti.max(deepest, dw)
             Fb += Fs
             Tb += Ts
-            c, sn = self._wheel_turn(pk, w, steer)
+            c, sn = self._wheel_turn(d, pk, w, steer)
             fa, ta = rot_zT(c, sn, matTvec(Rb, Fw)), rot_zT(c, sn, matTvec(Rb, Tw))
             f = ti.Matrix.rows([row(fa, 0) * h, row(fa, 1) * h, row(fa, 2) * h,
                                 row(ta, 0) * h, row(ta, 1) * h, row(ta, 2) * h])
@@ -82,21 +87,21 @@ class CoupledWheels:
                 # extra force and torque on the wheel, whose spoke part the body takes
                 k = load_rows(sp.contact, (pk, w), 7)
                 axis = matvec(Rb, rot_z(c, sn, load_rows(m.axle_axis, (pk, w), 3)))
-                Fx, Tx, Fy, Ty = self._braked_friction(pk, w, k, row(a, 21), h, dqw, mw, Rb, c, sn, axis, brake)
+                Fx, Tx, Fy, Ty = self._braked_friction(d, pk, w, k, row(a, 21), h, dqw, mw, Rb, c, sn, axis, brake)
                 Fr, Tr = body_reaction(Fc + Fy, Tc + Ty, load_rows(s.x, (pk, w), 3), xb)
                 Fb += Fr
                 Tb += Tr
-                v2 = self._integrate_wheel(pk, w, dt, Fw + Fc + Fx, Tw + Tc + Tx, Rw, alive, row(a, 21))
+                v2 = self._integrate_wheel(d, pk, w, dt, Fw + Fc + Fx, Tw + Tc + Tx, Rw, alive, row(a, 21))
             else:
                 Fr, Tr = body_reaction(Fc, Tc, load_rows(s.x, (pk, w), 3), xb)
                 Fb += Fr
                 Tb += Tr
-                v2 = self._integrate_wheel(pk, w, dt, Fw + Fc, Tw + Tc, Rw, alive, row(a, 21))
+                v2 = self._integrate_wheel(d, pk, w, dt, Fw + Fc, Tw + Tc, Rw, alive, row(a, 21))
             ok = ok & (v2 < vmax2)
-        return Fb, Tb, ok, deepest
+        return self.Push(F=Fb, T=Tb, deepest=deepest), ok
 
     @ti.func
-    def _braked_friction(self, pk, w, k, fn_sum, h, dqw, mw, Rb, c, sn, axis, brake):
+    def _braked_friction(self, d: ti.template(), pk, w, k, fn_sum, h, dqw, mw, Rb, c, sn, axis, brake):
         """Pass 4c for wheel ``w`` after the coupled solve: the rims' friction (the wheel's
         extra force and torque, and the part the body takes back; solve_friction.py) with
         the brake. Where the brake holds the wheel (its axle torque ``row(k, 6)`` strictly
@@ -104,7 +109,7 @@ class CoupledWheels:
         as long as the brake's total stays within its limit; where it does not, or the brake
         slips already (a partial brake on a rolling wheel), the wheel turns freely under the
         friction and the brake acts with its full torque, which the solve has already."""
-        m, s, sp = self.model, self.state, self.spokes
+        m, s, sp = d.m, d.s, d.sp
         limit = brake * m.max_brake_torque[pk] * m.wheel_braked[pk, w]
         brk = row(k, 6)
         held = (limit > 0.0) & (ti.abs(brk) < limit)

@@ -97,6 +97,13 @@ def store_rows(f: ti.template(), I: ti.template(), M):
 
 
 @ti.func
+def store_cols(f: ti.template(), I: ti.template(), c0: ti.template(), M):
+    """f[I + (c0,)] ... f[I + (c0 + n - 1,)] <- the n rows of M."""
+    for i in ti.static(range(M.n)):
+        f[I + (c0 + i,)] = row(M, i)
+
+
+@ti.func
 def fast_cos(v):
     """cos by reduction to [-pi, pi] and a polynomial (vectorisable; ~1e-7 absolute)."""
     z = v - 6.283185307179586 * ti.floor(v * 0.15915494309189535 + 0.5)

@@ -3,9 +3,8 @@
 :func:`observe` reads the state once and derives the body's pose (position, rotation
 matrix, quaternion w-x-y-z), its linear and angular velocity in the world and body frames,
 the wheels' spin relative to the body, their contact flag and normal force, and the
-steering angle. :func:`ground_heights` samples the ground's height h(x, y) (H(x, y, h) = 0,
-by Newton's method on the exact gradient, in NumPy) on a grid fixed to each vehicle's
-heading.
+steering angle. :func:`ground_heights` samples the ground's height h(x, y) (H(x, y, h) = 0;
+:func:`taichi_vehicle.sim.heights.heights_at`) on a grid fixed to each vehicle's heading.
 """
 
 from __future__ import annotations
@@ -13,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..model.build import BODY
-from ..model.placement import ground_numpy
+from .heights import heights_at
 
 
 def quaternion(R: np.ndarray) -> np.ndarray:
@@ -88,18 +87,3 @@ def ground_heights(sim, xy_offsets, position=None, R=None, iterations: int = 8) 
     Y = position[:, None, 1] + s * off[None, :, 0] + c * off[None, :, 1]
     return heights_at(sim.scene.ground_expr, X, Y, np.broadcast_to(position[:, None, 2], X.shape),
                       sim.batch.ground_params[:, None, :], iterations, sim.batch.terrain)
-
-
-def heights_at(expr, X, Y, Z0, params, iterations: int = 8, terrain=None) -> np.ndarray:
-    """Heights h(X, Y) of the ground H(x, y, h) = 0 of expression ``expr`` with parameters
-    ``params`` (broadcast against X, with the parameters last), by Newton's method along z
-    from Z0 on the exact gradient; NaN where it does not converge."""
-
-    f = ground_numpy(expr, terrain)
-    Z = np.array(np.broadcast_to(Z0, np.shape(X)), dtype=float)
-    with np.errstate(all="ignore"):
-        for _ in range(iterations):
-            H, _gx, _gy, Hz = f(X, Y, Z, params)
-            Z = Z - np.where(Hz != 0.0, H / Hz, np.nan)
-        H = f(X, Y, Z, params)[0]
-    return np.where(np.abs(H) < 1e-6 * (1.0 + np.abs(Z)), Z, np.nan)

@@ -1,6 +1,6 @@
 """Learn to cross the cosine crest with the cross-entropy method (NumPy only).
 
-    python tools/train_cem.py [--population 4096] [--iterations 25] [--horizon 8]
+    python examples/train_cem.py [--population 4096] [--iterations 25] [--horizon 8]
         [--out docs/img/learning_curve.png] [--json FILE] [--seed 0] [--torque 0.1]
         [--hidden 0] [--elite 0.05] [--dt 1e-3] [--control-hz 25] [--start-noise 0]
         [--eval-noise 0.05]

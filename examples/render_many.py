@@ -1,6 +1,6 @@
 """Render a sweep: many vehicles of one batch, each in its own lane, coloured by a parameter.
 
-    python tools/render_many.py [--scene cosine_wave] [--vehicles 16] [--spin 4 24]
+    python examples/render_many.py [--scene cosine_wave] [--vehicles 16] [--spin 4 24]
         [--steer LO HI] [--throttle T] [--out runs/sweep_render] [--size 1280x720] [--camera follow] [--every 1] [--backend auto]
         [--video mp4|gif|none] [--frames png|none] [--duration S]
 
