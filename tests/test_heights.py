@@ -7,7 +7,8 @@ import pytest
 
 import taichi_vehicle as tv
 from taichi_vehicle.ground import numpy_function
-from taichi_vehicle.sim.heights import HeightSampler, heights_at, surface_z
+from taichi_vehicle.sim.height_sampler import HeightSampler
+from taichi_vehicle.sim.heights import heights_at, surface_z
 
 pytestmark = pytest.mark.usefixtures("f64")
 

@@ -332,7 +332,7 @@ class VehicleVectorEnv(VectorEnv):
             self._param_specs[k] = Key("float", 0.0, lo=lo, hi=hi)
         self.sim = tv.Simulator(self.scene, n_vehicles=self.num_envs, lanes=args["lanes"])
         self.sim.compile()
-        from taichi_vehicle.sim.heights import HeightSampler
+        from taichi_vehicle.sim.height_sampler import HeightSampler
         # (a heightmap ground: the NumPy sampler, which reads the batch's terrains)
         self._heights = None if self.scene.ground_expr.uses_heightmap else HeightSampler(self.scene, self.fp)
         self._built = True
