@@ -83,7 +83,7 @@ class CoupledWheels:
             Fc, Tc = matvec(Rb, rot_z(c, sn, Wf)), matvec(Rb, rot_z(c, sn, Wt))
             v2 = vmax2 * 0.0
             if ti.static(self._implicit_friction):
-                # 4c. the rims' friction, with the wheel's response through its dashpots: an
+                # 4e. the rims' friction, with the wheel's response through its dashpots: an
                 # extra force and torque on the wheel, whose spoke part the body takes
                 k = load_rows(sp.contact, (pk, w), 7)
                 axis = matvec(Rb, rot_z(c, sn, load_rows(m.axle_axis, (pk, w), 3)))
@@ -102,7 +102,7 @@ class CoupledWheels:
 
     @ti.func
     def _braked_friction(self, d: ti.template(), pk, w, k, fn_sum, h, dqw, mw, Rb, c, sn, axis, brake):
-        """Pass 4c for wheel ``w`` after the coupled solve: the rims' friction (the wheel's
+        """Stage 4e for wheel ``w`` after the coupled solve: the rims' friction (the wheel's
         extra force and torque, and the part the body takes back; solve_friction.py) with
         the brake. Where the brake holds the wheel (its axle torque ``row(k, 6)`` strictly
         inside +-limit) the friction's torque about the ``axis`` goes through it to the body,

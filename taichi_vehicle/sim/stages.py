@@ -42,7 +42,7 @@ class Stages:
         x, y, z = row(p, 0), row(p, 1), row(p, 2)
         hm, hmx, hmy = x * 0.0, x * 0.0, x * 0.0
         if ti.static(self._heightmap):
-            # 3a. the terrain's height and gradient; when H is exactly z - heightmap(x, y),
+            # the terrain's height and gradient; when H is exactly z - heightmap(x, y),
             # read only in lanes below their terrain's top and their tile's height bound
             tf = d.tf
             gi, gf = load_rows(tf.grid_i, (pk,), 6), load_rows(tf.grid_f, (pk,), 7)
@@ -110,12 +110,12 @@ class Stages:
         m, s, c = d.m, d.s, d.c
         fast = ti.static(self.fast)
         I = (pk, w)
-        # 1. rotate the wheel
+        # 4a. rotate the wheel
         R0 = load_rows(s.R, I, 9)
         ww = load_rows(s.omega, I, 3)
         Rw = rotate_group(R0, ww, dt * ti.static(0.5 if self._split_rotation else 1.0), fast)
         xw, vw = load_rows(s.x, I, 3), load_rows(s.v, I, 3)
-        # 1b. steering turns the axle points about the kingpin
+        # 4b. steering turns the axle points about the kingpin
         geo = self._axle_geometry(d, pk, w, steer)
         a0b, a1b, axb = geo.a0, geo.a1, geo.axis
         a0 = matvec(Rb, a0b)
@@ -131,8 +131,8 @@ class Stages:
         fn_sum = zero
         deepest = zero
         n_sum, r_sum = zero3(zero), zero3(zero)
-        # 2.+3. spokes and ground on every rim point; the point's state is a temporary
-        # (implicit friction: the normal force only; the wheel's contact sums for 4c)
+        # 4c. spokes and ground on every rim point; the point's state is a temporary
+        # (implicit friction: the normal force only; the wheel's contact sums for 4e)
         for r in range(self.n_rim):
             rr = matvec(Rw, load_rows(m.rim_offset, (pk, w, r), 3))
             p = xw + rr
@@ -150,7 +150,7 @@ class Stages:
             Tw += cross(rr, fp)
             Fa0 -= f0
             Fa1 -= f1
-        # 4. motor and brake torque about the axle, the reaction on the body; extra torque
+        # 4d. motor and brake torque about the axle, the reaction on the body; extra torque
         axis = matvec(Rb, axb)
         inv_Iw = load_rows(m.inv_inertia, I, 9)
         w_rel = dot(ww - wb, axis)
@@ -160,7 +160,7 @@ class Stages:
         limit = brake * m.max_brake_torque[pk] * m.wheel_braked[pk, w]
         brk = zero
         if ti.static(self._implicit_friction and not self._implicit_spokes):
-            # 4c. the rims' friction, solved for the wheel given every other force of the step
+            # 4e. the rims' friction, solved for the wheel given every other force of the step
             # (before the brake, which then holds the wheel against it)
             ff, tf = free_wheel_friction(n_sum, r_sum, fn_sum, m.ground_friction[pk], dt, vw,
                                          load_rows(s.L, I, 3), Fw, Tw + tw + axis * bc(tau),
@@ -195,7 +195,7 @@ class Stages:
         store_rows(s.v, I, select_rows(alive, vn, vw))
         store_rows(s.L, I, select_rows(alive, ln, load_rows(s.L, I, 3)))
         if ti.static(self._split_rotation):
-            # 5b. the second half of the rotation, with the new angular velocity
+            # 4f. (split rotation) the second half of the rotation, with the new angular velocity
             Rw = rotate_group(Rw, angular_velocity(Rw, inv_Iw, ln), 0.5 * dt, fast)
         store_rows(s.R, I, select_rows(alive, Rw, R0))
         store_rows(s.omega, I, select_rows(alive, angular_velocity(Rw, inv_Iw, ln), ww))
