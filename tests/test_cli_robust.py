@@ -105,8 +105,8 @@ def test_launches_are_short_enough_for_ctrl_c_and_splitting_keeps_the_bits(f64):
     assert b.frames_per_launch() == 1 and b._piece_steps() == 150
     b.launch_seconds = 1e-5                            # from now on: pieces of a few steps
     launches = []
-    real = b.kernel.advance
-    b.kernel.advance = lambda *args: (launches.append(args[1]), real(*args))[1]
+    real = b._launch                                   # b's own launches (a shares b's kernel)
+    b._launch = lambda *args, **kw: (launches.append(args[1]), real(*args, **kw))[1]
     ra, rb = a.advance(3), b.advance(3)
     assert len(launches) > 6 and max(launches) < 400   # the 400-step frames went in pieces
     for k in ra:

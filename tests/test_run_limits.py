@@ -27,9 +27,9 @@ def test_a_long_step_is_split_over_launches_with_the_same_bits(monkeypatch):
     whole, split = tv.Simulator(sc), tv.Simulator(sc)
     whole.step(300)
     launches = []
-    real = split.kernel.advance
+    real = split._launch
     monkeypatch.setattr(simulator, "MAX_LAUNCH_STEPS", 7)
-    monkeypatch.setattr(split.kernel, "advance", lambda *a: (launches.append(a[1]), real(*a)))
+    monkeypatch.setattr(split, "_launch", lambda *a, **kw: (launches.append(a[1]), real(*a, **kw)))
     split.step(300)
     assert max(launches) <= 7 and sum(launches) == 300 and split.step_count == 300
     for k in ("x", "v", "L", "R"):

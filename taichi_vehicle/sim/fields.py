@@ -1,172 +1,42 @@
 """Model, State and Control: the Taichi fields of a batch of B vehicles.
 
 Static per-vehicle parameters (Model), dynamic state (State) and control inputs
-(Control) are separate objects. Inside, vehicles sit in SIMD lanes: a field of
-"trailing" shape T is stored as ``(n_packs, *T)`` L-vectors, vehicle b being lane
-``b % L`` of pack ``b // L`` (a short last pack is padded with copies of the last
-vehicle). That layout is private: ``get``/``put`` and the methods below always
-hand out and take ``(n_vehicles, *T)`` NumPy arrays.
+(Control) are separate objects. Inside, vehicles sit in SIMD lanes (sim/packing.py): a
+field of "trailing" shape T is stored as ``(capacity, *T)`` L-vectors, vehicle b being lane
+``b % L`` of pack ``p0 + b // L``. That layout is private: ``get``/``put`` and the methods
+below always hand out and take ``(n_vehicles, *T)`` NumPy arrays. Built with ``load=False``
+the fields are made empty, for a pool (sim/pool.py) whose batches each see them through
+:meth:`Bound.bound`.
 """
 
+
+import copy
 
 import numpy as np
 import taichi as ti
 
 from ..model.build import CONTROL_RANGE, CONTROLS, Batch
 from ..errors import suggest
-
-_NP = {ti.f32: np.float32, ti.f64: np.float64, ti.i32: np.int32, ti.i64: np.int64}
-
-
-@ti.kernel
-def _put_all(fields: ti.template(), offsets: ti.template(), L: ti.template(), flat: ti.types.ndarray()):
-    """fields[k][I][l] = flat[offsets[k] + (linear index of I) * L + l] for every field."""
-    for k in ti.static(range(len(fields))):
-        f = ti.static(fields[k])
-        for I in ti.grouped(f):
-            lin = 0
-            for d in ti.static(range(len(f.shape))):
-                lin = lin * f.shape[d] + I[d]
-            for j in ti.static(range(L)):
-                f[I][j] = ti.cast(flat[offsets[k] + lin * L + j], f.dtype)
+from .packing import Lanes
 
 
-@ti.kernel
-def _get_all(fields: ti.template(), offsets: ti.template(), L: ti.template(), flat: ti.types.ndarray()):
-    """flat[offsets[k] + (linear index of I) * L + l] = fields[k][I][l] for every field."""
-    for k in ti.static(range(len(fields))):
-        f = ti.static(fields[k])
-        for I in ti.grouped(f):
-            lin = 0
-            for d in ti.static(range(len(f.shape))):
-                lin = lin * f.shape[d] + I[d]
-            for j in ti.static(range(L)):
-                flat[offsets[k] + lin * L + j] = ti.cast(f[I][j], ti.f64)
+class Bound:
+    """Lane fields that a batch reads and writes through its :class:`Lanes` (its packs of
+    fields that a pool may share between batches of one kind, sim/pool.py)."""
 
+    def bound(self, lanes: Lanes):
+        """The same fields, seen by the batch at ``lanes`` (a shallow copy: the fields are
+        shared, the host-side values are the copy's own)."""
+        other = copy.copy(self)
+        other.lanes = lanes
+        return other
 
-@ti.func
-def _put_row(f: ti.template(), pk, e, lane, L: ti.template(), value):
-    """f[pk, (e as an index of f's trailing shape)][lane] = value."""
-    trail = ti.static(f.shape[1:])
-    if ti.static(len(trail) == 0):
-        for j in ti.static(range(L)):
-            if j == lane:
-                f[pk][j] = ti.cast(value, f.dtype)
-    elif ti.static(len(trail) == 1):
-        for j in ti.static(range(L)):
-            if j == lane:
-                f[pk, e][j] = ti.cast(value, f.dtype)
-    elif ti.static(len(trail) == 2):
-        for j in ti.static(range(L)):
-            if j == lane:
-                f[pk, e // trail[1], e % trail[1]][j] = ti.cast(value, f.dtype)
-    else:
-        for j in ti.static(range(L)):
-            if j == lane:
-                f[pk, e // (trail[1] * trail[2]), (e // trail[2]) % trail[1], e % trail[2]][j] = ti.cast(value, f.dtype)
-
-
-@ti.kernel
-def _put_rows(fields: ti.template(), offsets: ti.template(), sizes: ti.template(), L: ti.template(),
-              rows: ti.types.ndarray(), flat: ti.types.ndarray()):
-    """Vehicle rows[i] of every field k <- flat[offsets[k] + i * sizes[k] + e], e over the
-    field's trailing entries (row-major)."""
-    for k in ti.static(range(len(fields))):
-        f = ti.static(fields[k])
-        for i, e in ti.ndrange(rows.shape[0], sizes[k]):
-            b = rows[i]
-            _put_row(f, b // L, e, b % L, L, flat[offsets[k] + i * sizes[k] + e])
-
+    def lane_fields(self) -> list:
+        """Every lane field of this object, in the order they were made."""
+        return [v for v in vars(self).values() if hasattr(v, "trail")]
 
 @ti.data_oriented
-class Lanes:
-    """Packing of B vehicles into ``n_packs`` packs of L lanes."""
-
-    def __init__(self, n_vehicles: int, lanes: int):
-        self.n_vehicles, self.L = int(n_vehicles), int(lanes)
-        self.n_packs = -(-self.n_vehicles // self.L)
-
-    def field(self, dtype, trail=()):
-        """A lane field holding ``(n_vehicles, *trail)`` values."""
-        f = ti.Vector.field(self.L, dtype, shape=(self.n_packs, *trail))
-        f.trail = tuple(trail)
-        return f
-
-    def pack(self, f, arr) -> np.ndarray:
-        """``(n_vehicles, *trail)`` values (or a broadcastable array) in lane field f's
-        layout, ``(n_packs, *trail, L)``."""
-        B, L = self.n_vehicles, self.L
-        a = np.broadcast_to(np.asarray(arr), (B, *f.trail))
-        pad = self.n_packs * L - B
-        if pad:
-            a = np.concatenate([a, np.repeat(a[-1:], pad, axis=0)])
-        return np.moveaxis(a.reshape(self.n_packs, L, *f.trail), 1, -1)
-
-    def put(self, f, arr) -> None:
-        """Copy ``(n_vehicles, *trail)`` values (or a broadcastable array) into lane field f."""
-        f.from_numpy(np.ascontiguousarray(self.pack(f, arr), dtype=_NP[f.dtype]))
-
-    def put_many(self, pairs) -> None:
-        """:meth:`put` for several ``(field, values)`` pairs in one kernel launch (Taichi
-        compiles a copy kernel per field for ``from_numpy``: 26 of them cost ~0.4 s at
-        every start). Values travel as float64, exact for the i32 fields too."""
-        fields, chunks, offsets, off = [], [], [], 0
-        for f, arr in pairs:
-            packed = np.asarray(self.pack(f, arr), dtype=np.float64).ravel()
-            fields.append(f)
-            chunks.append(packed)
-            offsets.append(off)
-            off += packed.size
-        _put_all(tuple(fields), tuple(offsets), self.L, np.concatenate(chunks))
-
-    def put_rows(self, pairs, rows) -> None:
-        """Set only the vehicles ``rows`` (n,) of several fields, in one launch: each pair is
-        ``(field, values)`` with values of shape ``(n, *trail)`` (or broadcastable)."""
-        rows = np.ascontiguousarray(rows, dtype=np.int32)
-        if rows.size == 0:
-            return
-        fields, chunks, offsets, sizes, off = [], [], [], [], 0
-        for f, arr in pairs:
-            size = int(np.prod(f.trail)) if f.trail else 1
-            a = np.broadcast_to(np.asarray(arr, dtype=np.float64), (rows.size, *f.trail)).reshape(rows.size, size)
-            fields.append(f)
-            chunks.append(a.ravel())
-            offsets.append(off)
-            sizes.append(size)
-            off += a.size
-        _put_rows(tuple(fields), tuple(offsets), tuple(sizes), self.L, rows, np.concatenate(chunks))
-
-    def get_many(self, fields) -> list:
-        """:meth:`get` of several fields in one launch (values as float64; exact for the i32
-        and float fields)."""
-        offsets, shapes, off = [], [], 0
-        for f in fields:
-            shape = (self.n_packs, *f.trail, self.L)
-            offsets.append(off)
-            shapes.append(shape)
-            off += int(np.prod(shape))
-        flat = np.empty(off, dtype=np.float64)
-        _get_all(tuple(fields), tuple(offsets), self.L, flat)
-        out = []
-        for f, o, shape in zip(fields, offsets, shapes):
-            a = self.unpack(flat[o:o + int(np.prod(shape))].reshape(shape))
-            out.append(a.astype(_NP[f.dtype]) if f.dtype in _NP else a)
-        return out
-
-    def get(self, f, lead: int = 0) -> np.ndarray:
-        """Values of lane field f as ``(*lead_dims, n_vehicles, *trail)``; ``lead`` counts the
-        field's leading non-vehicle axes (e.g. the frame axis of a record buffer)."""
-        return self.unpack(f.to_numpy(), lead)
-
-    def unpack(self, a: np.ndarray, lead: int = 0) -> np.ndarray:
-        """``(*lead, n_packs, *trail, L)`` lane-packed values -> ``(*lead, n_vehicles, *trail)``."""
-        a = np.moveaxis(a, -1, lead + 1)                   # (*lead, n_packs, L, *trail)
-        shape = a.shape[:lead] + (self.n_packs * self.L,) + a.shape[lead + 2:]
-        return a.reshape(shape)[(slice(None),) * lead + (slice(0, self.n_vehicles),)]
-
-
-@ti.data_oriented
-class Model:
+class Model(Bound):
     """Static per-vehicle parameters (shapes as handed out, batch axis first).
 
     Fields:
@@ -197,7 +67,7 @@ class Model:
                "steer_rate", "ackermann")
     ROLES = ("wheel_driven", "wheel_steered", "wheel_braked")
 
-    def __init__(self, batch: Batch, dtype, lanes: Lanes):
+    def __init__(self, batch: Batch, dtype, lanes: Lanes, load: bool = True):
         n = batch.n_rim
         self.lanes, self.n_rim, self.dtype = lanes, n, dtype
         F = lanes.field
@@ -216,7 +86,8 @@ class Model:
             setattr(self, k, F(dtype, (4,)))
         for k in self.SCALARS:
             setattr(self, k, F(dtype))
-        self.load(batch)
+        if load:
+            self.load(batch)
 
     def load(self, b: Batch) -> None:
         """Copy a :class:`Batch`'s parameters into the fields."""
@@ -252,7 +123,7 @@ class Model:
 
 
 @ti.data_oriented
-class State:
+class State(Bound):
     """Dynamic state of each rigid group (0..3 wheels, 4 body) and per-vehicle status.
 
     Fields (shapes as handed out by :meth:`to_numpy`):
@@ -269,7 +140,7 @@ class State:
       X: (B, n_points, 3) world positions of all points, filled by ``write_points``
     """
 
-    def __init__(self, batch: Batch, dtype, lanes: Lanes):
+    def __init__(self, batch: Batch, dtype, lanes: Lanes, load: bool = True):
         self.lanes = lanes
         F = lanes.field
         self.x = F(dtype, (5, 3))
@@ -283,7 +154,8 @@ class State:
         self.wheel_normal_force = F(dtype, (4,))
         self.steer_angle = F(dtype)
         self.X = F(dtype, (batch.n_points, 3))
-        self.load(batch)
+        if load:
+            self.load(batch)
 
     def load(self, b: Batch) -> None:
         """Set the state to a :class:`Batch`'s initial state."""
@@ -322,7 +194,7 @@ class State:
 
 
 @ti.data_oriented
-class Control:
+class Control(Bound):
     """Control inputs, changeable between calls of ``step`` (e.g. by an RL policy).
 
     Fields:
@@ -336,14 +208,15 @@ class Control:
     NAMES = CONTROLS                 # the schedules' rows (model/build.py)
     RANGES = CONTROL_RANGE
 
-    def __init__(self, batch: Batch, dtype, lanes: Lanes):
+    def __init__(self, batch: Batch, dtype, lanes: Lanes, load: bool = True):
         self.lanes = lanes
         self.n_knots = batch.schedule_t.shape[2]
         self.schedule_t = lanes.field(dtype, (3, self.n_knots))
         self.schedule_v = lanes.field(dtype, (3, self.n_knots))
         self.wheel_torque = lanes.field(dtype, (4,))
         self.drive_mode = lanes.field(ti.i32)
-        self.load(batch)
+        if load:
+            self.load(batch)
 
     def load(self, batch: Batch) -> None:
         """Set the controls to a :class:`Batch`'s values (its schedules)."""

@@ -55,7 +55,6 @@ class KernelSpec:
 
     n_rim: rim points per wheel; fast: polynomial sin/cos (float32 runs); split_rotation,
     implicit_spokes, implicit_friction: the scheme's traits (config/integrators.py);
-    spread: loop iterations per pack (at least 16 blocks of 512, see ``advance``);
     branch_free: the ground contact computed in every lane and masked (cheap gradients,
     several lanes); heightmap: the ground calls heightmap(x, y); pure_heightmap: H is
     exactly z - heightmap(x, y)."""
@@ -65,7 +64,6 @@ class KernelSpec:
     split_rotation: bool
     implicit_spokes: bool
     implicit_friction: bool
-    spread: int
     branch_free: bool
     heightmap: bool
     pure_heightmap: bool
@@ -73,13 +71,13 @@ class KernelSpec:
 
 @ti.data_oriented
 class FrameBuffers:
-    """The per-launch frame records: one lane field ``rec`` of ``(frames, n_packs,
-    RECORD_COLUMNS)`` L-vectors, columns in the order and widths of ``RECORDS`` (from
-    ``COLUMN``)."""
+    """The per-launch frame records: one lane field ``rec`` of ``(frames, capacity,
+    RECORD_COLUMNS)`` L-vectors (a batch writes its own packs), columns in the order and
+    widths of ``RECORDS`` (from ``COLUMN``)."""
 
     def __init__(self, lanes, dtype, frames: int):
         self.frames = int(frames)
-        self.rec = ti.Vector.field(lanes.L, dtype, (self.frames, lanes.n_packs, RECORD_COLUMNS))
+        self.rec = ti.Vector.field(lanes.L, dtype, (self.frames, lanes.capacity, RECORD_COLUMNS))
 
 
 #: what the kernel reads and writes, by name (a compile-time bundle the stages take as ``d``):
@@ -93,8 +91,9 @@ class StepKernel(Stages, CoupledWheels):
     """The fused step and its helper kernels (lane form), over the fields it is given.
 
     ``spec``: :class:`KernelSpec`; ``ground``: the ground's generated module
-    (``ground_prep``, ``ground_H``, ``ground_H_grad``); ``lanes``: the batch's
-    :class:`~taichi_vehicle.sim.lanes.Lanes`; ``dtype``: ti.f32 or ti.f64; ``model``,
+    (``ground_prep``, ``ground_H``, ``ground_H_grad``); ``lanes``: the fields'
+    :class:`~taichi_vehicle.sim.packing.Lanes` (the lane width; each launch names the packs
+    it steps, so batches of any size share one compiled kernel, sim/pool.py); ``dtype``: ti.f32 or ti.f64; ``model``,
     ``state``, ``control``: the batch's fields; ``frames``: :class:`FrameBuffers`;
     ``spokes``: :class:`~taichi_vehicle.sim.spoke_fields.SpokeFields` (implicit spokes
     only); ``terrain``: :class:`~taichi_vehicle.sim.terrain_field.TerrainField` (heightmap
@@ -106,9 +105,9 @@ class StepKernel(Stages, CoupledWheels):
         self.spec, self.lanes, self.dtype = spec, lanes, dtype
         self.d = Data(model, state, control, spokes, terrain, frames.rec)
         self.L, self.n_knots, self.n_params = lanes.L, control.n_knots, model.n_params
-        self.n_vehicles, self.n_rim, self.fast = lanes.n_vehicles, spec.n_rim, spec.fast
+        self.n_rim, self.fast = spec.n_rim, spec.fast
         self._split_rotation, self._implicit_spokes = spec.split_rotation, spec.implicit_spokes
-        self._implicit_friction, self._spread = spec.implicit_friction, spec.spread
+        self._implicit_friction = spec.implicit_friction
         self._branch_free, self._heightmap, self._pure_heightmap = spec.branch_free, spec.heightmap, spec.pure_heightmap
         self._ground_prep, self._ground_H, self._ground_H_grad = ground.ground_prep, ground.ground_H, ground.ground_H_grad
         # what the stages return, in lane form: per-vehicle scalars are L-vectors, 3-vectors
@@ -133,8 +132,10 @@ class StepKernel(Stages, CoupledWheels):
         self.Group = ti.types.struct(x=V3, v=V3, L=V3, omega=V3, R=M9)
 
     @ti.kernel
-    def advance(self, n_frames: ti.i32, substeps: ti.i32, dt: float, step0: ti.i64, close_last: ti.i32):
-        """``n_frames`` frames of ``substeps`` steps each, recorded into the record buffers;
+    def advance(self, n_frames: ti.i32, substeps: ti.i32, dt: float, step0: ti.i64, close_last: ti.i32,
+                p0: ti.i32, n_packs: ti.i32, spread: ti.i32):
+        """Packs ``[p0, p0 + n_packs)``: ``n_frames`` frames of ``substeps`` steps each,
+        recorded into the record buffers;
         with ``close_last`` = 0 the last frame is left open (not recorded, orientations not
         re-orthonormalised), so a long frame can be split over several launches with the
         same results bit for bit. Steps are counted in 64 bits (``step0``: the steps done
@@ -146,11 +147,10 @@ class StepKernel(Stages, CoupledWheels):
         # Taichi's CPU backend hands a parallel range-for to its threads in blocks of 512
         # iterations (measured: 512 iterations run on one thread whatever loop_config says).
         # A pack is a lot of work, so with few packs the loop is spread out: iteration t
-        # steps pack t // spread when t % spread == 0, making at least 16 blocks.
-        spread = ti.static(self._spread)
-        for t in range(self.lanes.n_packs * spread):
+        # steps pack p0 + t // spread when t % spread == 0, making at least 16 blocks.
+        for t in range(n_packs * spread):
             if t % spread == 0:
-                pk = t // spread
+                pk = p0 + t // spread
                 # the body's state lives in registers for the whole launch; the wheels'
                 # in State (one load and store per substep, L1-resident)
                 I = (pk, BODY)
@@ -230,38 +230,42 @@ class StepKernel(Stages, CoupledWheels):
                 s.steer_angle[pk] = steer
 
     @ti.kernel
-    def write_points(self):
-        """State.X <- world positions of every point (for recording and rendering).
+    def write_points(self, p0: ti.i32, n_packs: ti.i32):
+        """State.X <- world positions of every point of packs ``[p0, p0 + n_packs)`` (for
+        recording and rendering).
         # Model: rim_offset, axle geometry; Data in: State x, R, steer_angle; Data out: State X"""
         d = ti.static(self.d)
         m, s = d.m, d.s
-        for pk, w, r in ti.ndrange(self.lanes.n_packs, 4, self.n_rim):
+        for p, w, r in ti.ndrange(n_packs, 4, self.n_rim):
+            pk = p0 + p
             X = load_rows(s.x, (pk, w), 3) + matvec(load_rows(s.R, (pk, w), 9),
                                                     load_rows(m.rim_offset, (pk, w, r), 3))
             store_rows(s.X, (pk, w * self.n_rim + r), X)
-        for pk, w in ti.ndrange(self.lanes.n_packs, 4):
+        for p, w in ti.ndrange(n_packs, 4):
+            pk = p0 + p
             geo = self._axle_geometry(d, pk, w, s.steer_angle[pk])
             xb, Rb = load_rows(s.x, (pk, BODY), 3), load_rows(s.R, (pk, BODY), 9)
             store_rows(s.X, (pk, 4 * self.n_rim + 2 * w), xb + matvec(Rb, geo.a0))
             store_rows(s.X, (pk, 4 * self.n_rim + 2 * w + 1), xb + matvec(Rb, geo.a1))
 
     @ti.kernel
-    def _copy_records(self, k: ti.i32, out: ti.types.ndarray()):
-        """The first k frames of the record field into a (k, n_packs, RECORD_COLUMNS, L) array."""
+    def _copy_records(self, k: ti.i32, p0: ti.i32, out: ti.types.ndarray()):
+        """The first k frames of packs [p0, p0 + n) of the record field into a (k, n,
+        RECORD_COLUMNS, L) array."""
         rec = ti.static(self.d.rec)
-        for f, pk, c in ti.ndrange(k, self.lanes.n_packs, RECORD_COLUMNS):
+        for f, p, c in ti.ndrange(k, out.shape[1], RECORD_COLUMNS):
             for j in ti.static(range(self.L)):
-                out[f, pk, c, j] = rec[f, pk, c][j]
+                out[f, p, c, j] = rec[f, p0 + p, c][j]
 
-    def copy_out(self, k: int) -> dict:
-        """Records of the last launch's k frames, batch axis second: (k, B, ...)."""
-        P, L = self.lanes.n_packs, self.lanes.L
+    def copy_out(self, k: int, lanes) -> dict:
+        """Records of the last launch's k frames of the batch at ``lanes`` (its packs), batch
+        axis second: (k, B, ...)."""
         dt = np.float32 if self.dtype == ti.f32 else np.float64
-        buf = np.empty((k, P, RECORD_COLUMNS, L), dtype=dt)
-        self._copy_records(k, buf)
+        buf = np.empty((k, lanes.n_packs, RECORD_COLUMNS, lanes.L), dtype=dt)
+        self._copy_records(k, lanes.p0, buf)
         out, c0 = {}, 0
         for name, width in RECORDS.items():
-            out[name] = self.lanes.unpack(buf[:, :, c0:c0 + width], 1)
+            out[name] = lanes.unpack(buf[:, :, c0:c0 + width], 1)
             c0 += width
-        out["body_R"] = out["body_R"].reshape(k, self.n_vehicles, 3, 3)
+        out["body_R"] = out["body_R"].reshape(k, lanes.n_vehicles, 3, 3)
         return out

@@ -60,3 +60,12 @@ def check_positions_resolve(x: np.ndarray, dt: float, fp, source: str = "<scene>
             f"{limit:.4g} m of the origin at this run.dt (move the map's ground.origin and "
             f"ground.height_offset near 0, or initial.position)"
             + (", or use run.precision = \"f64\"" if fp == ti.f32 else ""))
+
+
+def far_keys(scene) -> str:
+    """The scene keys that can put a vehicle far from the origin, as given (for messages)."""
+    g = scene.values["ground"]
+    keys = [f"initial.position = {list(scene['initial.position'])}"]
+    if g.get("file") or g.get("terrain"):
+        keys += [f"ground.origin = {list(g['origin'])}", f"ground.height_offset = {g.get('height_offset', 0.0)}"]
+    return " (" + ", ".join(keys) + ")"

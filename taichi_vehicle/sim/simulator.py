@@ -8,20 +8,23 @@ without changing the results), records, controls, observations and resets.
 
 import os
 import time
+import weakref
 
 import numpy as np
 import taichi as ti
 
 from ..model.build import Batch, build_batch, pad_knots
-from .fields import Control, Lanes, Model, State
+from .fields import Control, Model, State
+from .packing import Lanes
+from .pool import Pool, pool_for
 from ..ground import ground_module
 from ..config.integrators import INTEGRATORS
 from .observe import ground_heights, observe
-from .limits import check_dt_resolves, check_positions_resolve, check_records_memory
+from .limits import check_dt_resolves, check_positions_resolve, check_records_memory, far_keys
+from .resets import reset_vehicles
 from ..memory import check_batch_memory
 from .record import Records
 from ..config.scene import Scene, SceneError
-from ..errors import suggest
 from ..config.schema import MAX_KNOTS
 from .kernel import RECORD_COLUMNS, RECORDS, FrameBuffers, KernelSpec, StepKernel
 from .spoke_fields import SpokeFields
@@ -70,15 +73,6 @@ def _count(n, what: str) -> int:
     return int(n)
 
 
-def _far_keys(scene: Scene) -> str:
-    """The scene keys that can put a vehicle far from the origin, as given (for messages)."""
-    g = scene.values["ground"]
-    keys = [f"initial.position = {list(scene['initial.position'])}"]
-    if g.get("file") or g.get("terrain"):
-        keys += [f"ground.origin = {list(g['origin'])}", f"ground.height_offset = {g.get('height_offset', 0.0)}"]
-    return " (" + ", ".join(keys) + ")"
-
-
 class Simulator:
     """B vehicles of one scene, each with its own parameters.
 
@@ -113,43 +107,54 @@ class Simulator:
             if isinstance(knots, bool) or not isinstance(knots, (int, np.integer)) or not 1 <= knots <= MAX_KNOTS:
                 raise ValueError(f"Simulator: knots = {knots!r}: expected a whole number from 1 to {MAX_KNOTS}")
             pad_knots(self.batch, max(int(knots), self.batch.schedule_t.shape[2]))
-        check_positions_resolve(self.batch.x, float(scene["run.dt"]), fp, scene.source, _far_keys(scene))
+        check_positions_resolve(self.batch.x, float(scene["run.dt"]), fp, scene.source, far_keys(scene))
         self._per_vehicle = {k: np.array(v, dtype=float) for k, v in (per_vehicle or {}).items()}
         self.n_vehicles = self.batch.n_vehicles
         self.n_rim = self.batch.n_rim
         self.integrator = scene["run.integrator"]   # compile-time choice (ti.static)
         traits = INTEGRATORS[self.integrator]       # what the scheme changes (compile time)
-        self.lanes = Lanes(self.n_vehicles, lanes or default_lanes(self.n_vehicles, fp))
-        self.model = Model(self.batch, fp, self.lanes)
-        self.state = State(self.batch, fp, self.lanes)
-        self.control = Control(self.batch, fp, self.lanes)
+        lanes = Lanes(self.n_vehicles, lanes or default_lanes(self.n_vehicles, fp))
         fast = fp == ti.f32            # polynomial sin/cos (~1e-7) in float32 runs
         g = ground_module(scene.ground_expr, fast_trig=fast)
         heightmap = bool(g.USES_HEIGHTMAP)
-        # a ground calling heightmap(x, y): the batch's terrains in fields (terrain_field.py)
-        self.terrain = (TerrainField(self.batch.terrain, self.batch.terrain_index, fp, self.lanes)
-                        if heightmap else None)
         self.dt = float(scene["run.dt"])
         self.steps_per_frame = scene.steps_per_frame
         self.step_count = 0
-        # implicit spokes: the coupled solve's constant matrices for this dt (spoke_fields.py)
-        self.spokes = (SpokeFields(self.batch, self.dt, fp, self.lanes, traits["spoke_theta"])
-                       if traits["implicit_spokes"] else None)
-        bytes_per_frame = self.lanes.n_packs * self.lanes.L * RECORD_COLUMNS * np.dtype(np.float64).itemsize
-        self.max_chunk = int(max(1, min(4096, _RECORD_BYTES // bytes_per_frame)))
-        spec = KernelSpec(
+        self._theta = traits["spoke_theta"]
+        self.spec = KernelSpec(
             n_rim=self.n_rim, fast=fast, split_rotation=traits["split_rotation"],
             implicit_spokes=traits["implicit_spokes"], implicit_friction=traits["implicit_friction"],
-            # at least 16 blocks of 512 loop iterations (see StepKernel.advance)
-            spread=int(min(512, max(1, -(-16 * 512 // self.lanes.n_packs)))),
             # (one vehicle per thread predicts the branch well: there it is faster, 0.10
             # against 0.13 s for the plain-ground scene). Not for heightmaps: their H is cheap
             # but getting h is not, and the contact of every point cost them 0.45 of the
             # expression cosine's rate against 0.73 with the branch (docs/TERRAIN.md)
-            branch_free=bool(g.CHEAP_GRADIENT and self.lanes.L > 1 and not heightmap),
+            branch_free=bool(g.CHEAP_GRADIENT and lanes.L > 1 and not heightmap),
             heightmap=heightmap, pure_heightmap=heightmap and scene.ground_expr.pure_heightmap)
-        self.kernel = StepKernel(spec, g, self.lanes, fp, self.model, self.state, self.control,
-                                 FrameBuffers(self.lanes, fp, self.max_chunk), self.spokes, self.terrain)
+        # the kernel's loop iterations per pack: at least 16 blocks of 512 (StepKernel.advance)
+        self._spread = int(min(512, max(1, -(-16 * 512 // lanes.n_packs))))
+        # the fields and the compiled kernel: shared by every Simulator of this kind in the
+        # process (sim/pool.py); a heightmap ground's terrains are its own (terrain_field.py)
+        kind = (str(fp), lanes.L, self.spec, g.__name__, self.batch.schedule_t.shape[2],
+                self.batch.ground_params.shape[1], self.batch.n_points, self._theta)
+        self.pool = pool_for(kind, lanes.n_packs, lambda cap: self._make_pool(g, lanes.at(0, cap)),
+                             shared=not heightmap)
+        lease = self.pool.lease(lanes.n_packs)
+        weakref.finalize(self, self.pool.release, lease)
+        self.lanes = lanes.at(lease.p0, self.pool.capacity)
+        self.lanes.lease = lease
+        self.model = self.pool.parts["model"].bound(self.lanes)
+        self.state = self.pool.parts["state"].bound(self.lanes)
+        self.control = self.pool.parts["control"].bound(self.lanes)
+        self.spokes = (self.pool.parts["spokes"].bound(self.lanes)
+                       if self.pool.parts["spokes"] is not None else None)
+        self.terrain = self.pool.terrain
+        self.model.load(self.batch)
+        self.state.load(self.batch)
+        self.control.load(self.batch)
+        if self.spokes is not None:
+            self.spokes.load(self.batch, self.dt)
+        self.kernel = self.pool.kernel
+        self.max_chunk = self.pool.frames
         self._rate = None          # measured vehicle-steps per second of the last launches
         # loop iterations of StepKernel.advance per substep and per frame (exit tests included, no
         # loop unrolled), for the Vulkan launch limit; None: no limit
@@ -160,13 +165,36 @@ class Simulator:
                            if vulkan else None)
         self.launch_seconds = 0.25  # target wall time of one launch (Ctrl-C acts between launches)
 
+    def _make_pool(self, g, lanes: Lanes) -> Pool:
+        """The fields of this Simulator's kind for ``lanes.capacity`` packs, empty, and the
+        kernel over them (built once per kind and capacity, sim/pool.py)."""
+        b, fp = self.batch, self.dtype
+        parts = {"model": Model(b, fp, lanes, load=False), "state": State(b, fp, lanes, load=False),
+                 "control": Control(b, fp, lanes, load=False),
+                 # implicit spokes: the coupled solve's constant matrices (spoke_fields.py)
+                 "spokes": (SpokeFields(b, self.dt, fp, lanes, self._theta, load=False)
+                            if self.spec.implicit_spokes else None)}
+        # a ground calling heightmap(x, y): the batch's terrains in fields (private pools only)
+        terrain = TerrainField(b.terrain, b.terrain_index, fp, lanes) if self.spec.heightmap else None
+        bytes_per_frame = lanes.capacity * lanes.L * RECORD_COLUMNS * np.dtype(np.float64).itemsize
+        frames = int(max(1, min(4096, _RECORD_BYTES // bytes_per_frame)))
+        kernel = StepKernel(self.spec, g, lanes, fp, parts["model"], parts["state"], parts["control"],
+                            FrameBuffers(lanes, fp, frames), parts["spokes"], terrain)
+        return Pool(lanes, parts, kernel, frames, terrain)
+
     # ------------------------------------------------------------------ host API
     def compile(self) -> None:
-        """Compile the kernels now (a launch that advances nothing)."""
-        self.kernel.advance(0, 1, self.dt, self.step_count, 1)
-        self.kernel.write_points()
-        self.kernel.copy_out(1)                     # compiles the copy-out kernels too
-        self.state.X.to_numpy()
+        """Compile the kernels now (a launch that advances nothing; nothing to compile where
+        a Simulator of this kind came first, sim/pool.py)."""
+        self._advance(0, 1, 1)
+        self.points()
+        self.kernel.copy_out(1, self.lanes)         # compiles the copy-out kernel too
+
+    def _advance(self, n_frames: int, substeps: int, close_last: int) -> None:
+        """One launch of the kernel over this batch's packs."""
+        self.lanes.acquire()
+        self.kernel.advance(n_frames, substeps, self.dt, self.step_count, close_last,
+                            self.lanes.p0, self.lanes.n_packs, self._spread)
 
     @property
     def time(self) -> float:
@@ -177,7 +205,7 @@ class Simulator:
             raise ValueError(f"a launch of {n_frames} x {substeps} steps after {self.step_count}: at most "
                              f"{MAX_LAUNCH_STEPS} a launch and {MAX_STEPS} in all")
         t = time.perf_counter()
-        self.kernel.advance(n_frames, substeps, self.dt, self.step_count, int(close_last))
+        self._advance(n_frames, substeps, int(close_last))
         ti.sync()
         elapsed = time.perf_counter() - t
         self.step_count += n_frames * substeps
@@ -242,7 +270,8 @@ class Simulator:
                 self._launch_frame(substeps)
             else:
                 self._launch(k, substeps)
-            recs = self.kernel.copy_out(k)
+            self.lanes.acquire()
+            recs = self.kernel.copy_out(k, self.lanes)
             for key, arr in recs.items():
                 out[key].append(arr)
             done += k
@@ -290,7 +319,8 @@ class Simulator:
 
     def points(self) -> np.ndarray:
         """(B, n_points, 3) world positions of every point now."""
-        self.kernel.write_points()
+        self.lanes.acquire()
+        self.kernel.write_points(self.lanes.p0, self.lanes.n_packs)
         return self.state.points()
 
     def body_state(self) -> dict:
@@ -311,7 +341,7 @@ class Simulator:
                              "cannot change")
         check_dt_resolves(float(scene["run.dt"]), self.dtype, scene.source)
         batch = build_batch(scene, self.n_vehicles, per_vehicle)
-        check_positions_resolve(batch.x, float(scene["run.dt"]), self.dtype, scene.source, _far_keys(scene))
+        check_positions_resolve(batch.x, float(scene["run.dt"]), self.dtype, scene.source, far_keys(scene))
         pad_knots(batch, self.control.n_knots, "reload: ")
         self.scene, self.batch = scene, batch
         self._per_vehicle = {k: np.array(v, dtype=float) for k, v in (per_vehicle or {}).items()}
@@ -338,79 +368,7 @@ class Simulator:
         parameters. Only those vehicles are rebuilt and written (one launch each for their
         parameters and their state). The clock (``step_count``, which control schedules
         follow) goes on."""
-        mask = np.asarray(mask, dtype=bool)
-        B = self.n_vehicles
-        if mask.shape != (B,):
-            raise ValueError(f"reset_vehicles: mask of shape {mask.shape}, expected ({B},)")
-        rows = np.flatnonzero(mask)
-        if rows.size == 0 and not per_vehicle:
-            return
-        if per_vehicle is not None and not isinstance(per_vehicle, dict):
-            raise TypeError(f"reset_vehicles: per_vehicle must be a dict of key -> values, got {type(per_vehicle).__name__}")
-        allowed = self.scene.per_vehicle_keys()
-        values = {k: v.copy() for k, v in self._per_vehicle.items()}   # kept only if all is well
-        for k, v in (per_vehicle or {}).items():
-            if k not in allowed:
-                raise SceneError(f"reset_vehicles: per-vehicle key {k!r} cannot vary per vehicle"
-                                 f"{suggest(str(k), allowed)}; keys that can: {', '.join(allowed)}")
-            try:
-                given = np.asarray(v, dtype=float)
-            except (TypeError, ValueError):
-                raise SceneError(f"reset_vehicles: per-vehicle {k} = {v!r}: expected numbers") from None
-            if given.shape[:1] not in ((B,), (rows.size,)):
-                raise ValueError(f"reset_vehicles: per-vehicle {k} must have {B} or {rows.size} rows, "
-                                 f"got shape {given.shape}")
-            if k not in values:
-                old = self.batch.values[k]
-                values[k] = np.array(old["value"] if isinstance(old, dict) else old, dtype=float)
-            values[k][rows] = given[rows] if given.shape[0] == B else given
-        if rows.size == 0:
-            self._per_vehicle = values
-            return
-        sub = pad_knots(build_batch(self.scene, rows.size, {k: v[rows] for k, v in values.items()}),
-                        self.control.n_knots)
-        check_positions_resolve(sub.x, self.dt, self.dtype, self.scene.source, _far_keys(self.scene))
-        if self.terrain is not None:
-            self._terrain_rows(sub)
-        self._per_vehicle = values
-        self._set_batch_rows(sub, rows)
-        if per_vehicle:
-            self.model.load_rows(sub, rows)
-            if self.terrain is not None:
-                self.terrain.load_rows(self.batch.terrain, sub.terrain_index, rows)
-            if self.spokes is not None:
-                self.spokes.load_rows(sub, self.dt, rows)
-        self.state.load_rows(sub, rows)
-
-    def _terrain_rows(self, sub: Batch) -> None:
-        """Point a sub-batch's vehicles at this batch's copies of their terrains (its
-        ``terrain_index`` and the parameters' index column); a terrain this batch does not
-        have (e.g. a new roughness) cannot be added to the compiled node table."""
-        mine = self.batch.terrain.heightmaps
-        where = []
-        for hm in sub.terrain.heightmaps:
-            k = next((i for i, h in enumerate(mine) if h.shape == hm.shape and h.size == hm.size
-                      and h.origin == hm.origin and np.array_equal(h.heights, hm.heights)), None)
-            if k is None:
-                raise SceneError(f"reset_vehicles: terrain {hm.source} is not one of this batch's "
-                                 f"{len(mine)} terrains; use reload() for new terrains")
-            where.append(k)
-        sub.terrain_index = np.asarray(where, dtype=np.int64)[sub.terrain_index]
-        sub.ground_params[:, -1] = sub.terrain_index
-        sub.terrain = self.batch.terrain
-
-    def _set_batch_rows(self, sub: Batch, rows: np.ndarray) -> None:
-        """Copy a batch of ``len(rows)`` vehicles into rows ``rows`` of this one's arrays."""
-        b = self.batch
-        for name, arr in vars(sub).items():
-            full = getattr(b, name)
-            if isinstance(arr, np.ndarray) and isinstance(full, np.ndarray) and full.shape[:1] == (self.n_vehicles,):
-                full[rows] = arr
-        for key, v in sub.values.items():
-            if isinstance(v, dict):
-                b.values[key]["value"][rows] = v["value"]
-            else:
-                b.values[key][rows] = v
+        reset_vehicles(self, mask, per_vehicle)
 
     def observe(self) -> dict:
         """Observations of every vehicle now: see :func:`taichi_vehicle.sim.observe.observe`."""

@@ -15,13 +15,13 @@ Fields:
 import numpy as np
 import taichi as ti
 
-from .fields import Lanes
+from .fields import Bound, Lanes
 from ..model.spoke_matrices import coupled_matrices
 
 
 @ti.data_oriented
-class SpokeFields:
-    def __init__(self, batch, dt: float, dtype, lanes: Lanes, theta: float = 1.0):
+class SpokeFields(Bound):
+    def __init__(self, batch, dt: float, dtype, lanes: Lanes, theta: float = 1.0, load: bool = True):
         self.lanes = lanes
         self.theta = float(theta)
         F = lanes.field
@@ -30,7 +30,8 @@ class SpokeFields:
         self.I_w = F(dtype, (4, 9))
         self.aux = F(dtype, (4, 24))
         self.contact = F(dtype, (4, 7))
-        self.load(batch, dt)
+        if load:
+            self.load(batch, dt)
 
     def pairs(self, batch, dt: float) -> list:
         m = coupled_matrices(batch, dt, self.theta)
