@@ -2,7 +2,10 @@
 the wall time from ``Simulator(...)`` to the end of its first step, in a fresh process with an
 empty Taichi offline cache (cold), then in another fresh process on the cache the first one
 filled, with another batch size (warm: 2 B + 3 vehicles), and a second Simulator of the same
-kind in the first process, also with another batch size (second: B + 5 vehicles).
+kind in the first process, also with another batch size (second: B + 5 vehicles). Simulators
+share one compiled kernel per kind and capacity class (taichi_vehicle/sim/pool.py: batches up
+to 64 packs of L vehicles, then powers of two), so with the defaults warm and second are in the
+first one's class; ``--vehicles`` from 255 (8 lanes) takes warm into the next class.
 
     python tools/compile_times.py [--schemes A,B] [--lanes 1,8] [--fp 32] [--vehicles 64]
                                   [--scene downward_slope] [--json out.json]

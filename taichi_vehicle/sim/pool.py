@@ -29,7 +29,7 @@ import taichi as ti
 from .packing import Lanes
 
 #: the smallest capacity of a shared pool, in packs
-MIN_PACKS = 16
+MIN_PACKS = 64
 
 
 def capacity_class(n_packs: int) -> int:
