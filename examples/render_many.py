@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     flat = flat[np.isfinite(flat).all(1)]
     opts = Options(size=parse_size(a.size), camera=a.camera, every=a.every,
                    video=None if a.video == "none" else a.video, backend=a.backend, frames=a.frames == "png")
-    fr = FrameRenderer(a.out, scene.to_dict(), Topology.build(sim.n_rim, sim.batch.springs()),
+    fr = FrameRenderer(a.out, scene.to_dict(), Topology.of_batch(sim.batch),
                        sim.batch.ground_params, np.arange(n), pts[0], rec.dt_frame, opts,
                        region=(flat.min(0), flat.max(0)), color_values=color,
                        color_label=label, label=a.scene)

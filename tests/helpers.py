@@ -1,7 +1,15 @@
 """NumPy diagnostics for tests: totals of momentum, angular momentum and energy, the energy over
-time, a bicubic test polynomial, the acceleration up a slope; a cache of compiled simulators."""
+time, a bicubic test polynomial, the acceleration up a slope; a cache of compiled simulators;
+the least-squares circle through a path."""
 
 import numpy as np
+
+
+def circle_fit(P):
+    """Centre and radius of the least-squares circle through points P (n, 2)."""
+    A = np.c_[2 * P, np.ones(len(P))]
+    cx, cy, c = np.linalg.lstsq(A, (P ** 2).sum(1), rcond=None)[0]
+    return np.array([cx, cy]), float(np.sqrt(c + cx * cx + cy * cy))
 
 
 def totals(sim):

@@ -6,13 +6,7 @@ import taichi as ti
 
 import taichi_vehicle as tv
 from conftest import scene
-
-
-def circle_fit(P):
-    """Centre and radius of the least-squares circle through points P (n, 2)."""
-    A = np.c_[2 * P, np.ones(len(P))]
-    cx, cy, c = np.linalg.lstsq(A, (P ** 2).sum(1), rcond=None)[0]
-    return np.array([cx, cy]), float(np.sqrt(c + cx * cx + cy * cy))
+from helpers import circle_fit
 
 
 def test_braking_distance_is_v2_over_2_mu_g(f64):

@@ -9,7 +9,7 @@ import taichi as ti
 
 import taichi_vehicle as tv
 from taichi_vehicle.sim.packing import Lanes
-from taichi_vehicle.sim.pool import MIN_PACKS, capacity_class, registry
+from taichi_vehicle.sim.pool import MIN_VEHICLES, capacity_class, registry
 
 from conftest import scene
 
@@ -22,8 +22,10 @@ def _state(sim):
     return [v for _, v in sorted(sim.body_state().items())]
 
 
-def test_capacity_classes_are_powers_of_two():
-    assert [capacity_class(n) for n in (1, MIN_PACKS, MIN_PACKS + 1, 1000)] == [MIN_PACKS, MIN_PACKS, 2 * MIN_PACKS, 1024]
+def test_capacity_classes_hold_min_vehicles_then_powers_of_two():
+    m = MIN_VEHICLES // 8
+    assert [capacity_class(n, 8) for n in (1, m, m + 1, 1000)] == [m, m, 2 * m, 1024]
+    assert capacity_class(1, 1) == MIN_VEHICLES and capacity_class(3, 2) == MIN_VEHICLES // 2
 
 
 def test_lanes_at_an_offset_touch_only_their_packs(f64):
@@ -62,7 +64,7 @@ def test_a_second_simulator_of_the_kind_shares_the_kernel_and_keeps_the_bits(f64
 def test_batches_that_share_packs_are_saved_and_restored_exactly(f64):
     """More vehicles than the pool holds: the second batch shares packs with the first and
     each is saved and restored at every switch, bit for bit."""
-    B = MIN_PACKS * 2 - 4                           # 14 of the 16 packs (2 lanes)
+    B = MIN_VEHICLES - 8                            # all but 4 of the pool's packs (2 lanes)
     a = tv.Simulator(_sc(), n_vehicles=B)
     b = tv.Simulator(_sc(initial__wheel_spin=6.0), n_vehicles=B)
     assert a.pool is b.pool and a.lanes.p0 == b.lanes.p0 == 0

@@ -1,11 +1,12 @@
 """Run the manoeuvre scenes and print their checks against textbook figures.
 
-    python tools/manoeuvres.py [--out docs/img] [--runs runs]
+    python tools/manoeuvres.py [--out docs/img] [--runs runs] [--only braking,truck_braking,...]
 
-braking: stopping distance against v^2 / (2 mu g); circle: the rear axle's path radius
-against L / tan(delta), also at higher speeds (motor limit 2 and 4 rad/s); step_steer: yaw
-rate against time; park_on_slope: creep in 5 s. Writes each scene's run folder (speed.png,
-path.png) and docs/img/circle_path.png, docs/img/step_steer_yaw.png.
+braking: stopping distance against v^2 / (2 mu g); truck_braking: the same for the three-axle
+truck (docs/VEHICLES.md); circle: the rear axle's path radius against L / tan(delta), also at
+higher speeds (motor limit 2 and 4 rad/s); trike_circle: the same for the trike;
+step_steer: yaw rate against time; park_on_slope: creep in 5 s. Writes each scene's run
+folder (speed.png, path.png) and docs/img/circle_path.png, docs/img/step_steer_yaw.png.
 """
 
 from __future__ import annotations
@@ -44,29 +45,71 @@ def circle_radius(P: np.ndarray) -> float:
     return float(np.sqrt(c + cx * cx + cy * cy))
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", default=str(ROOT / "docs" / "img"))
-    ap.add_argument("--runs", default=str(ROOT / "runs"))
-    a = ap.parse_args(argv)
-    runs, img = Path(a.runs), Path(a.out)
-    img.mkdir(parents=True, exist_ok=True)
-    from taichi_vehicle.sim.runtime import cpu_model
-    print(f"CPU: {cpu_model()}")
-    res = {}
-
-    d = run("braking", runs)
+def braking(name: str, runs: Path) -> dict:
+    """The stopping distance of a scene that brakes at t = 2 s, against v^2 / (2 mu g)."""
+    d = run(name, runs)
     t, x, vx = d["t"], d["body_com"][:, 0, 0], d["body_vel"][:, 0, 0]
     i = int(np.searchsorted(t, 2.0))
     j = i + int(np.argmax(vx[i:] <= 0.0))
     sc = d["_summary"]["scene"]
     theory = vx[i] ** 2 / (2 * sc["ground"]["friction"] * sc["vehicle"]["gravity"])
-    res["braking"] = {"v0": float(vx[i]), "distance": float(x[j] - x[i]), "theory": float(theory),
-                      "ratio": float((x[j] - x[i]) / theory)}
-    print(f"braking: from {vx[i]:.3f} m/s stops in {x[j] - x[i]:.3f} m; v^2/(2 mu g) = {theory:.3f} m "
-          f"(ratio {(x[j] - x[i]) / theory:.3f}); {d['_wall']:.1f} s")
+    print(f"{name}: from {vx[i]:.3f} m/s stops in {x[j] - x[i]:.4f} m; v^2/(2 mu g) = {theory:.4f} m "
+          f"(ratio {(x[j] - x[i]) / theory:.4f}); {d['_wall']:.1f} s")
+    return {"v0": float(vx[i]), "distance": float(x[j] - x[i]), "theory": float(theory),
+            "ratio": float((x[j] - x[i]) / theory)}
 
-    res["circle"] = []
+
+def trike_circle(runs: Path) -> dict:
+    """The trike's rear axle centre on its circle, against L / tan(delta)."""
+    import taichi_vehicle as tv
+    from taichi_vehicle.model.build import build_batch
+    d = run("trike_circle", runs)
+    sc = tv.load_scene("trike_circle")
+    kp = build_batch(sc, 1).kingpin[0]              # wheel centres from the body's COM
+    rear = d["body_com"][:, 0] + np.einsum("fij,j->fi", d["body_R"][:, 0], kp[1:].mean(axis=0))
+    r = circle_radius(rear[d["t"] > 2.0, :2])
+    L = float(kp[0, 0] - kp[1:, 0].mean())
+    theory = L / np.tan(np.radians(sc["vehicle.max_steer_angle"]))
+    print(f"trike_circle: rear-axle radius {r:.4f} m, L/tan(delta) = {theory:.4f} m (ratio {r / theory:.4f}); "
+          f"{d['_wall']:.1f} s")
+    return {"radius": r, "theory": float(theory), "ratio": r / theory}
+
+
+ALL = ("braking", "truck_braking", "circle", "trike_circle", "step_steer", "park_on_slope")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default=str(ROOT / "docs" / "img"))
+    ap.add_argument("--runs", default=str(ROOT / "runs"))
+    ap.add_argument("--only", default=",".join(ALL), help="comma-separated: " + ", ".join(ALL))
+    a = ap.parse_args(argv)
+    only = a.only.split(",")
+    bad = [k for k in only if k not in ALL]
+    if bad:
+        ap.error(f"--only {bad[0]!r}: one of {', '.join(ALL)}")
+    runs, img = Path(a.runs), Path(a.out)
+    img.mkdir(parents=True, exist_ok=True)
+    from taichi_vehicle.sim.runtime import cpu_model
+    print(f"CPU: {cpu_model()}")
+    res = {}
+    for name in ("braking", "truck_braking"):
+        if name in only:
+            res[name] = braking(name, runs)
+    if "trike_circle" in only:
+        res["trike_circle"] = trike_circle(runs)
+    if "circle" in only:
+        res["circle"] = circles(runs, img)
+    if "step_steer" in only:
+        res["step_steer"] = step_steer(runs, img)
+    if "park_on_slope" in only:
+        res["park_on_slope"] = park_on_slope(runs)
+    print(json.dumps(res))
+    return 0
+
+
+def circles(runs: Path, img: Path) -> list:
+    out = []
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -81,7 +124,7 @@ def main(argv=None) -> int:
         r = circle_radius(rear[sel, :2])
         theory = 2 * hl / np.tan(np.radians(sc["vehicle"]["max_steer_angle"]))
         speed = float(np.linalg.norm(d["body_vel"][sel, 0], axis=-1).mean())
-        res["circle"].append({"max_wheel_speed": ws, "speed": speed, "radius": r, "theory": float(theory),
+        out.append({"max_wheel_speed": ws, "speed": speed, "radius": r, "theory": float(theory),
                               "ratio": r / theory})
         print(f"circle at {speed:.2f} m/s: rear-axle radius {r:.3f} m, L/tan(delta) = {theory:.3f} m "
               f"(ratio {r / theory:.3f}); {d['_wall']:.1f} s")
@@ -99,12 +142,18 @@ def main(argv=None) -> int:
     fig.tight_layout()
     fig.savefig(img / "circle_path.png")
     plt.close(fig)
+    return out
 
+
+def step_steer(runs: Path, img: Path) -> dict:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
     d = run("step_steer", runs)
     t, yaw_rate = d["t"], d["body_omega"][:, 0, 2]
     speed = np.linalg.norm(d["body_vel"][:, 0], axis=-1)
     late = t > 4.0
-    res["step_steer"] = {"steady_yaw_rate": float(yaw_rate[late].mean()), "speed": float(speed[late].mean())}
+    res = {"steady_yaw_rate": float(yaw_rate[late].mean()), "speed": float(speed[late].mean())}
     k = int(np.argmax(yaw_rate > 0.9 * yaw_rate[late].mean()))
     print(f"step steer: steady yaw rate {yaw_rate[late].mean():.3f} rad/s at {speed[late].mean():.2f} m/s, "
           f"90 % reached {t[k] - 2.0:.2f} s after the step; {d['_wall']:.1f} s")
@@ -118,15 +167,16 @@ def main(argv=None) -> int:
     fig.tight_layout()
     fig.savefig(img / "step_steer_yaw.png")
     plt.close(fig)
+    return res
 
+
+def park_on_slope(runs: Path) -> dict:
     d = run("park_on_slope", runs)
     t, com = d["t"], d["body_com"][:, 0]
     i = int(np.searchsorted(t, 1.0))
     creep = float(np.linalg.norm(com[-1] - com[i]))
-    res["park_on_slope"] = {"creep_5s_m": creep}
     print(f"park on slope: creep {creep * 1000:.2f} mm in 5 s; {d['_wall']:.1f} s")
-    print(json.dumps(res))
-    return 0
+    return {"creep_5s_m": creep}
 
 
 if __name__ == "__main__":

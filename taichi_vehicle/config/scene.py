@@ -16,6 +16,7 @@ from pathlib import Path
 
 from ..ground import BUNDLED, GroundExpressionError, parse_ground
 from ..terrain import TerrainError, validate_params
+from .vehicle import CAR_ONLY, WHEEL_KEYS, VehicleSpec, load_vehicle, resolve_vehicle_path, wheel_default, wheel_keys
 from .schema import (NONNEG, POS, SCHEMA, SECTIONS, TERRAIN_GENERATORS, Key, SceneError, _check_number,  # noqa: F401
                      suggest, check_value)
 
@@ -48,6 +49,8 @@ class Scene:
 
     def __getitem__(self, dotted: str):
         sec, _, key = dotted.partition(".")
+        if sec == "vehicle" and key.startswith("wheel."):
+            return self._wheel_value(dotted)
         if sec == "ground" and key.startswith("params."):
             return self.values["ground"]["params"][key[7:]]
         if sec == "ground" and key.startswith("terrain_params."):
@@ -73,8 +76,36 @@ class Scene:
     def steps_per_frame(self) -> int:
         return max(1, int(round(self["run.frame_interval"] / self["run.dt"])))
 
+    @property
+    def vehicle(self) -> VehicleSpec | None:
+        """The vehicle file's contents (``vehicle.file``), or None for the paper's car."""
+        path = self.values["vehicle"]["file"]
+        if path is None:
+            return None
+        cached = self.__dict__.get("_vehicle")
+        if cached is None or cached.source != path:
+            cached = self.__dict__["_vehicle"] = load_vehicle(Path(path))
+        return cached
+
+    @property
+    def n_wheels(self) -> int:
+        """The vehicle's wheel count (its topology; the paper's car: 4)."""
+        return 4 if self.vehicle is None else self.vehicle.n_wheels
+
+    def _wheel_value(self, dotted: str) -> float:
+        parts = dotted.split(".")
+        spec = self.vehicle
+        if spec is None or len(parts) != 4 or not parts[2].isdigit() or parts[3] not in WHEEL_KEYS:
+            raise KeyError(dotted)
+        i = int(parts[2])
+        if i >= spec.n_wheels:
+            raise KeyError(dotted)
+        return wheel_default(spec, self.values["vehicle"], i, parts[3])
+
     def per_vehicle_keys(self) -> list[str]:
         keys = [f"{s}.{k}" for s, sec in SCHEMA.items() for k, spec in sec.items() if spec.per_vehicle]
+        if self.vehicle is not None:
+            keys += wheel_keys(self.vehicle)
         keys += [f"ground.params.{p}" for p in self.values["ground"]["params"]]
         keys += [f"ground.terrain_params.{p}" for p, v in self.values["ground"]["terrain_params"].items()
                  if isinstance(v, (int, float)) and not isinstance(v, bool)]
@@ -150,6 +181,7 @@ def validate(raw: dict, source: str = "<scene>") -> Scene:
     except GroundExpressionError as exc:
         raise SceneError(str(exc)) from None
     _check_terrain(g, raw.get("ground", {}), expr, source)
+    _check_vehicle(values, raw.get("vehicle", {}), source)
     r = values["run"]
     if r["frame_interval"] < r["dt"]:
         raise SceneError(f"{source}: run.frame_interval = {r['frame_interval']} must be >= run.dt = {r['dt']}")
@@ -167,6 +199,43 @@ def validate(raw: dict, source: str = "<scene>") -> Scene:
         raise SceneError(f"{source}: [sweep] must be a table")
     values["sweep"] = copy.deepcopy(sweep)
     return Scene(values, source)
+
+
+def key_spec(dotted: str) -> Key:
+    """The :class:`Key` of a scene key, the ground's parameters (``ground.params.A``) and a
+    vehicle file's wheel values (``vehicle.wheel.2.radius``) included."""
+    sec, _, name = dotted.partition(".")
+    if sec == "ground" and name.startswith(("params.", "terrain_params.")):
+        return Key("float", 0.0)
+    if sec == "vehicle" and name.startswith("wheel."):
+        return WHEEL_KEYS[name.rsplit(".", 1)[1]]
+    return SCHEMA[sec][name]
+
+
+def _check_vehicle(values: dict, given: dict, source: str) -> None:
+    """``vehicle.file``: made absolute (relative to the scene file, or a bundled vehicle) and
+    read; the paper's car's layout keys are refused beside it (unless left at their defaults);
+    what the file gives wins over the scene's [vehicle] values (its body mass is
+    ``vehicle.body_mass``; a wheel's radius, half axle and mass fill in from the scene's where
+    the file has none); a list of wheel torques has one a wheel."""
+    v = values["vehicle"]
+    n_wheels = 4
+    if v["file"] is not None:
+        base = Path(source).parent if Path(source).is_file() else Path.cwd()
+        path = resolve_vehicle_path(v["file"], base, SCENES_DIR, source)
+        v["file"] = str(path)
+        spec = load_vehicle(path)
+        for k in CAR_ONLY:
+            if k in given and given[k] != SCHEMA["vehicle"][k].default:
+                raise SceneError(f"{source}: vehicle.{k} describes the paper's car; with vehicle.file "
+                                 f"the file places the wheels and gives their roles ({path.name})")
+        if spec.body_mass is not None:          # the file's values win over the scene's
+            v["body_mass"] = spec.body_mass
+        n_wheels = spec.n_wheels
+    tq = values["control"]["wheel_torque"]
+    if isinstance(tq, tuple) and len(tq) != n_wheels:
+        raise SceneError(f"{source}: control.wheel_torque = {list(tq)}: {len(tq)} torques for a vehicle "
+                         f"of {n_wheels} wheels (give a number or one a wheel)")
 
 
 def _check_terrain(g: dict, given: dict, expr, source: str) -> None:

@@ -96,6 +96,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                              doc="which of the ground.file list a vehicle drives on"),
     },
     "vehicle": {
+        "file": Key("str", None, doc="a vehicle file (config/vehicle.py): its wheels and body; a path "
+                                     "relative to the scene, or a bundled vehicle (scenes/vehicles/); "
+                                     "none: the paper's car from the keys below"),
         "rim_points": Key("int", 20, lo=3, hi=512),
         "wheel_radius": Key("float", 1.0, **POS, per_vehicle=True),
         "half_length": Key("float", 1.5, **POS, per_vehicle=True),
@@ -160,7 +163,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "steer_scale": Key("float", 1.0, per_vehicle=True,
                            doc="factor on the steer schedule's values (then clipped to [-1, 1])"),
         "wheel_torque": Key("torque", 0.0, per_vehicle=True,
-                            doc="extra drive torque per wheel, N m (number or list of 4), added "
+                            doc="extra drive torque per wheel, N m (number or one a wheel), added "
                                 "to the throttle's"),
         "drive": Key("str", "axle", choices=("axle", "external_world_y"),
                      doc="axle: about each axle, reaction on the body; external_world_y: the "
@@ -220,8 +223,8 @@ def check_value(v, spec: Key, where: str):
         return _check_number(v, spec, where)
     if k == "torque":
         if isinstance(v, (list, tuple)):
-            if len(v) != 4:
-                raise SceneError(f"{where} = {v!r}: expected a number or a list of 4 numbers")
+            if not 1 <= len(v) <= 64:
+                raise SceneError(f"{where} = {v!r}: expected a number or a list of one number a wheel")
             return tuple(_check_number(c, Key("float", 0), f"{where}[{i}]") for i, c in enumerate(v))
         return _check_number(v, spec, where)
     if k == "schedule":

@@ -324,6 +324,10 @@ class VehicleVectorEnv(VectorEnv):
         overrides = {**self.task.scene_overrides(), "run.dt": self.dt, "run.integrator": self.integrator,
                      "run.precision": f"f{self.fp}", **(args["scene_overrides"] or {})}
         self.scene = tv.load_scene(self.task.scene, overrides)
+        if self.scene.n_wheels != 4:
+            raise ValueError(f"vehicle.file = {self.scene['vehicle.file']}: the environments drive the "
+                             f"paper's four-wheeled car for now (observations of 4 wheels); this vehicle "
+                             f"has {self.scene.n_wheels}")
         self.ground_keys = [f"ground.params.{p}" for p in self.scene.ground_expr.param_names]
         # what options may set: any finite number (as a scene file), within the task's limits
         self._param_specs = {}

@@ -3,13 +3,14 @@
 Everything here is plain NumPy, vectorised over the batch axis (first axis, B);
 :mod:`taichi_vehicle.sim.fields` copies the result into Taichi fields.
 
-Groups: 0..3 are the wheels (front right, front left, rear right, rear left:
-x = +hl, +hl, -hl, -hl; y = -hw, +hw, -hw, +hw), 4 is the body.
-Points: wheel w's rim points are ``w*n_rim + r``; the body's 8 axle points follow,
-wheel w's two axle ends being ``4*n_rim + 2*w`` (y - half_axle) and ``+ 1`` (y + half_axle).
+Topology is data: a batch has ``n_wheels`` wheels (W), groups ``0..W-1`` the wheels and
+group ``W`` (``Batch.body``) the body. The paper's car has W = 4 (front right, front left, rear
+right, rear left: x = +hl, +hl, -hl, -hl; y = -hw, +hw, -hw, +hw).
+Points: wheel w's rim points are ``w*n_rim + r``; the body's 2W axle points follow,
+wheel w's two axle ends being ``W*n_rim + 2*w`` (y - half_axle) and ``+ 1`` (y + half_axle).
 Springs: each rim point to both axle points of its wheel.
 
-Wheel roles are data: ``wheel_driven``, ``wheel_steered`` and ``wheel_braked`` (B, 4) masks
+Wheel roles are data: ``wheel_driven``, ``wheel_steered`` and ``wheel_braked`` (B, W) masks
 (front wheels steered, ``vehicle.driven`` driven, all braked), so another layout changes
 the Model, not the kernel. Steered wheels turn about the body's z axis through their centre
 (``kingpin``). Controls are piecewise-linear schedules (``schedule_t``, ``schedule_v``).
@@ -24,13 +25,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config.scene import SCHEMA, Key, Scene
+from ..config.scene import Key, Scene, key_spec
 from ..errors import SceneError, suggest
 from ..terrain import terrain_for_batch
 from .placement import ground_contact_shift
 
+#: the paper's car: its wheel count, and the group index of its body
 N_WHEELS = 4
-N_GROUPS = 5
 BODY = 4
 CONTROLS = ("throttle", "brake", "steer")        # rows of the control schedules
 CONTROL_RANGE = {"throttle": (-1.0, 1.0), "brake": (0.0, 1.0), "steer": (-1.0, 1.0)}
@@ -45,16 +46,16 @@ class Batch:
 
     n_vehicles: int
     n_rim: int
-    rim_offset: np.ndarray       # (B, 4, n_rim, 3) body-frame rim offsets from the wheel's COM
-    rim_mass: np.ndarray         # (B, 4) mass of one rim point of each wheel
-    axle_offset: np.ndarray      # (B, 8, 3) body-frame axle-point offsets from the body's COM
-    axle_mass: np.ndarray        # (B, 8)
-    axle_axis: np.ndarray        # (B, 4, 3) body-frame unit axle direction of each wheel
-    spring_rest: np.ndarray      # (B, 4, n_rim, 2) rest length of rim point -> axle end 0/1
+    rim_offset: np.ndarray       # (B, W, n_rim, 3) body-frame rim offsets from the wheel's COM
+    rim_mass: np.ndarray         # (B, W) mass of one rim point of each wheel
+    axle_offset: np.ndarray      # (B, 2W, 3) body-frame axle-point offsets from the body's COM
+    axle_mass: np.ndarray        # (B, 2W)
+    axle_axis: np.ndarray        # (B, W, 3) body-frame unit axle direction of each wheel
+    spring_rest: np.ndarray      # (B, W, n_rim, 2) rest length of rim point -> axle end 0/1
     spring_stiffness: np.ndarray  # (B,)
     spring_damping: np.ndarray   # (B,)
-    group_mass: np.ndarray       # (B, 5)
-    group_inertia: np.ndarray    # (B, 5, 3, 3) body-frame inertia tensor about the COM
+    group_mass: np.ndarray       # (B, W + 1)
+    group_inertia: np.ndarray    # (B, W + 1, 3, 3) body-frame inertia tensor about the COM
     ground_params: np.ndarray    # (B, P) in the order of scene.ground_expr.param_names
     ground_stiffness: np.ndarray  # (B,)
     ground_friction: np.ndarray  # (B,)
@@ -63,21 +64,21 @@ class Batch:
     gravity: np.ndarray          # (B,)
     max_speed: np.ndarray        # (B,)
     # initial state
-    x: np.ndarray                # (B, 5, 3) group centres of mass
-    v: np.ndarray                # (B, 5, 3)
-    L: np.ndarray                # (B, 5, 3) angular momentum about each COM
-    R: np.ndarray                # (B, 5, 3, 3) orientation (body frame -> world)
+    x: np.ndarray                # (B, W + 1, 3) group centres of mass
+    v: np.ndarray                # (B, W + 1, 3)
+    L: np.ndarray                # (B, W + 1, 3) angular momentum about each COM
+    R: np.ndarray                # (B, W + 1, 3, 3) orientation (body frame -> world)
     # control
-    wheel_torque: np.ndarray     # (B, 4)
+    wheel_torque: np.ndarray     # (B, W)
     drive_mode: np.ndarray       # (B,) int: 0 axle, 1 external_world_y
     values: dict = field(default_factory=dict)  # the per-vehicle value arrays used, by dotted key
     # (B,) vertical shift applied to initial.position by initial.place_on_ground (0 without it)
     placement_shift: np.ndarray | None = None
     # driving: wheel roles and limits (Model), schedules (Control)
-    wheel_driven: np.ndarray | None = None    # (B, 4) 1 where throttle drives the wheel
-    wheel_steered: np.ndarray | None = None   # (B, 4) 1 where the wheel steers
-    wheel_braked: np.ndarray | None = None    # (B, 4) 1 where the wheel brakes
-    kingpin: np.ndarray | None = None         # (B, 4, 3) body-frame wheel centre (steering axis)
+    wheel_driven: np.ndarray | None = None    # (B, W) 1 where throttle drives the wheel
+    wheel_steered: np.ndarray | None = None   # (B, W) 1 where the wheel steers
+    wheel_braked: np.ndarray | None = None    # (B, W) 1 where the wheel brakes
+    kingpin: np.ndarray | None = None         # (B, W, 3) body-frame wheel centre (steering axis)
     terrain: object = None                    # TerrainSet of a heightmap ground, else None
     terrain_index: np.ndarray | None = None   # (B,) each vehicle's terrain in it
     wheelbase: np.ndarray | None = None       # (B,) front to rear axle, for Ackermann
@@ -91,19 +92,31 @@ class Batch:
     schedule_v: np.ndarray | None = None      # (B, 3, K) knot values
 
     @property
+    def n_wheels(self) -> int:
+        """W, the topology's wheel count (the rim offsets' second axis)."""
+        return self.rim_offset.shape[1]
+
+    @property
+    def body(self) -> int:
+        """The body's group index (after the wheels)."""
+        return self.n_wheels
+
+    @property
     def n_points(self) -> int:
-        return N_WHEELS * self.n_rim + 8
+        return self.n_wheels * (self.n_rim + 2)
 
     def springs(self) -> np.ndarray:
         """(n_springs, 2) point indices (rim point, axle point) of every spring."""
-        w, r, side = np.meshgrid(np.arange(4), np.arange(self.n_rim), np.arange(2), indexing="ij")
+        W = self.n_wheels
+        w, r, side = np.meshgrid(np.arange(W), np.arange(self.n_rim), np.arange(2), indexing="ij")
         rim = (w * self.n_rim + r).ravel()
-        axle = (N_WHEELS * self.n_rim + 2 * w + side).ravel()
+        axle = (W * self.n_rim + 2 * w + side).ravel()
         return np.stack([rim, axle], axis=1)
 
     def point_group(self) -> np.ndarray:
-        """(n_points,) the group (0..3 wheel, 4 body) each point belongs to."""
-        return np.concatenate([np.repeat(np.arange(4), self.n_rim), np.full(8, BODY)])
+        """(n_points,) the group (0..W-1 wheel, W body) each point belongs to."""
+        W = self.n_wheels
+        return np.concatenate([np.repeat(np.arange(W), self.n_rim), np.full(2 * W, self.body)])
 
     def point_mass(self) -> np.ndarray:
         """(B, n_points) mass of every point."""
@@ -116,9 +129,9 @@ class Batch:
 
     def point_positions(self) -> np.ndarray:
         """(B, n_points, 3) initial world position of every point: x + R offset of its group."""
-        B = self.n_vehicles
-        rim = self.x[:, :4, None] + self.rim_offset @ np.swapaxes(self.R[:, :4], -1, -2)
-        axle = self.x[:, BODY, None] + self.axle_offset @ np.swapaxes(self.R[:, BODY], -1, -2)
+        B, W = self.n_vehicles, self.n_wheels
+        rim = self.x[:, :W, None] + self.rim_offset @ np.swapaxes(self.R[:, :W], -1, -2)
+        axle = self.x[:, W, None] + self.axle_offset @ np.swapaxes(self.R[:, W], -1, -2)
         return np.concatenate([rim.reshape(B, -1, 3), axle], axis=1)
 
 
@@ -143,18 +156,18 @@ def inertia(offsets: np.ndarray, masses: np.ndarray) -> np.ndarray:
     return I - np.einsum("...n,...ni,...nj->...ij", masses, offsets, offsets)
 
 
-def _per_vehicle_shape(spec: Key) -> tuple:
-    return {"vec3": (3,), "torque": (4,)}.get(spec.kind, ())
+def _per_vehicle_shape(spec: Key, n_wheels: int) -> tuple:
+    return {"vec3": (3,), "torque": (n_wheels,)}.get(spec.kind, ())
 
 
 def resolve_values(scene: Scene, n: int, per_vehicle: dict | None) -> dict:
     """Arrays of B values for every per-vehicle key: given ones checked, others broadcast."""
     per_vehicle = dict(per_vehicle or {})
     allowed = scene.per_vehicle_keys()
+    W = scene.n_wheels
     out = {}
     for key in allowed:
-        sec, _, name = key.partition(".")
-        spec = Key("float", 0.0) if name.startswith(("params.", "terrain_params.")) else SCHEMA[sec][name]
+        spec = key_spec(key)
         default = scene[key]
         if spec.kind == "schedule":
             out[key] = _schedule_values(key, default, per_vehicle.pop(key, None), n, spec)
@@ -162,17 +175,17 @@ def resolve_values(scene: Scene, n: int, per_vehicle: dict | None) -> dict:
         if spec.kind == "spin":
             shape = (3,) if isinstance(default, tuple) or np.ndim(per_vehicle.get(key, 0.0)) == 2 else ()
         else:
-            shape = _per_vehicle_shape(spec)
+            shape = _per_vehicle_shape(spec, W)
         if key in per_vehicle:
             arr = np.array(per_vehicle.pop(key), dtype=float)        # a copy: never the caller's
             if spec.kind == "torque" and arr.ndim == 1:
-                arr = np.repeat(arr[:, None], 4, axis=1)
+                arr = np.repeat(arr[:, None], W, axis=1)
             if arr.shape != (n,) + shape:
                 raise SceneError(f"per-vehicle {key}: expected shape {(n,) + shape}, got {arr.shape}")
         else:
             d = np.asarray(default, dtype=float)
             if spec.kind == "torque" and d.ndim == 0:
-                d = np.full(4, float(d))
+                d = np.full(W, float(d))
             if spec.kind == "spin" and shape == (3,) and d.ndim == 0:
                 raise SceneError(f"per-vehicle {key}: mixing scalar and vector spins")
             arr = np.broadcast_to(d, (n,) + shape).copy()
@@ -247,6 +260,50 @@ def control_schedules(val: dict, n: int) -> tuple[np.ndarray, np.ndarray]:
     return T, Vv
 
 
+@dataclass
+class Layout:
+    """A vehicle's wheels, per vehicle, body frame (x forward, z up): ``centre`` (B, W, 3)
+    wheel centres, ``radius``, ``half_axle``, ``wheel_mass`` (B, W); ``body_mass`` (B,)
+    (spread over the 2W axle points); ``wheelbase`` (B,) of the Ackermann geometry."""
+
+    centre: np.ndarray
+    radius: np.ndarray
+    half_axle: np.ndarray
+    wheel_mass: np.ndarray
+    body_mass: np.ndarray
+    wheelbase: np.ndarray
+
+
+def car4_layout(V, B: int) -> Layout:
+    """The paper's car from the scene's ``vehicle.*`` values ``V(key)`` (B,): four wheels at
+    the corners (+-half_length, +-half_width)."""
+    hl, hw = V("vehicle.half_length"), V("vehicle.half_width")
+    corner = np.zeros((B, N_WHEELS, 3))
+    corner[..., 0] = WHEEL_SIGNS[:, 0] * hl[:, None]
+    corner[..., 1] = WHEEL_SIGNS[:, 1] * hw[:, None]
+    each = lambda k: np.repeat(V(k)[:, None], N_WHEELS, axis=1)  # noqa: E731
+    return Layout(centre=corner, radius=each("vehicle.wheel_radius"), half_axle=each("vehicle.half_axle"),
+                  wheel_mass=each("vehicle.wheel_mass"), body_mass=V("vehicle.body_mass"), wheelbase=2.0 * hl)
+
+
+def file_layout(spec, V, B: int) -> Layout:
+    """A vehicle file's wheels (:mod:`taichi_vehicle.config.vehicle`), each number per vehicle
+    (``vehicle.wheel.<i>.<key>``); the Ackermann wheelbase the file's, else the distance from
+    the steered wheels to the fixed ones along x (their means)."""
+    W = spec.n_wheels
+    centre = np.broadcast_to(np.array([w["position"] for w in spec.wheels], dtype=float), (B, W, 3)).copy()
+    each = lambda k: np.stack([V(f"vehicle.wheel.{i}.{k}") for i in range(W)], axis=1)  # noqa: E731
+    if spec.wheelbase is not None:
+        wb = np.full(B, spec.wheelbase)
+    else:
+        x = centre[0, :, 0]
+        steered = np.array([w["steer"] != 0.0 for w in spec.wheels])
+        wb = np.full(B, abs(x[steered].mean() - x[~steered].mean()) if steered.any() and (~steered).any()
+                     else max(np.ptp(x), 1e-3))
+    return Layout(centre=centre, radius=each("radius"), half_axle=each("half_axle"), wheel_mass=each("mass"),
+                  body_mass=V("vehicle.body_mass"), wheelbase=wb)
+
+
 def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict | None = None) -> Batch:
     """Build B vehicles from ``scene``; ``per_vehicle`` maps dotted keys to arrays of B values."""
     B = int(n_vehicles if n_vehicles is not None else scene["run.vehicles"])
@@ -255,26 +312,25 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
     val = resolve_values(scene, B, per_vehicle)
     V = lambda k: val[k]  # noqa: E731
     n_rim = scene["vehicle.rim_points"]
-    radius, hl, hw, ha = (V(f"vehicle.{k}") for k in ("wheel_radius", "half_length", "half_width", "half_axle"))
+    lay = car4_layout(V, B) if scene.vehicle is None else file_layout(scene.vehicle, V, B)
+    W = lay.centre.shape[1]
 
     # Geometry in the body frame (vehicle level, x forward, z up).
     phi = 2 * np.pi * np.arange(n_rim) / n_rim
     circle = np.stack([np.cos(phi), np.zeros_like(phi), np.sin(phi)], axis=1)  # (n_rim, 3)
-    rim_offset = np.broadcast_to(radius[:, None, None, None] * circle, (B, 4, n_rim, 3)).copy()
-    corner = np.zeros((B, 4, 3))
-    corner[..., 0] = WHEEL_SIGNS[:, 0] * hl[:, None]
-    corner[..., 1] = WHEEL_SIGNS[:, 1] * hw[:, None]
-    axle = np.repeat(corner, 2, axis=1)                      # (B, 8, 3)
-    axle[:, 0::2, 1] -= ha[:, None]
-    axle[:, 1::2, 1] += ha[:, None]
-    rim_mass = np.repeat((V("vehicle.wheel_mass") / n_rim)[:, None], 4, axis=1)
-    axle_mass = np.repeat((V("vehicle.body_mass") / 8)[:, None], 8, axis=1)
+    rim_offset = np.broadcast_to(lay.radius[:, :, None, None] * circle, (B, W, n_rim, 3)).copy()
+    corner = lay.centre
+    axle = np.repeat(corner, 2, axis=1)                      # (B, 2W, 3)
+    axle[:, 0::2, 1] -= lay.half_axle
+    axle[:, 1::2, 1] += lay.half_axle
+    rim_mass = lay.wheel_mass / n_rim
+    axle_mass = np.repeat((lay.body_mass / (2 * W))[:, None], 2 * W, axis=1)
     body_com = np.einsum("bn,bni->bi", axle_mass, axle) / axle_mass.sum(1)[:, None]
     axle_offset = axle - body_com[:, None, :]
     wheel_com_body = corner - body_com[:, None, :]           # rim points are symmetric about the centre
     # rest lengths: rim point (world = wheel centre + offset) to both axle ends, at rest
-    rim_pos = corner[:, :, None, :] + rim_offset              # (B, 4, n_rim, 3)
-    ends = axle.reshape(B, 4, 2, 3)
+    rim_pos = corner[:, :, None, :] + rim_offset              # (B, W, n_rim, 3)
+    ends = axle.reshape(B, W, 2, 3)
     spring_rest = np.linalg.norm(rim_pos[:, :, :, None, :] - ends[:, :, None, :, :], axis=-1)
     axis_vec = ends[:, :, 1] - ends[:, :, 0]
     axle_axis = axis_vec / np.linalg.norm(axis_vec, axis=-1, keepdims=True)
@@ -288,19 +344,19 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
     # Initial pose and motion in the world frame.
     R0 = rotation(2, V("initial.yaw")) @ rotation(1, V("initial.pitch")) @ rotation(0, V("initial.roll"))
     pos = V("initial.position")
-    x = np.empty((B, 5, 3))
-    x[:, BODY] = pos
-    x[:, :4] = pos[:, None, :] + np.einsum("bij,bwj->bwi", R0, wheel_com_body - 0.0)
+    x = np.empty((B, W + 1, 3))
+    x[:, W] = pos
+    x[:, :W] = pos[:, None, :] + np.einsum("bij,bwj->bwi", R0, wheel_com_body - 0.0)
     w_body = V("initial.body_spin")
     v = V("initial.velocity")[:, None, :] + np.cross(w_body[:, None, :], x - pos[:, None, :])
     spin = V("initial.wheel_spin")
-    omega = np.repeat(w_body[:, None, :], 5, axis=1)
+    omega = np.repeat(w_body[:, None, :], W + 1, axis=1)
     if spin.ndim == 2:                                        # world angular velocity of each wheel
-        omega[:, :4] = spin[:, None, :]
+        omega[:, :W] = spin[:, None, :]
     else:
         axle_world = np.einsum("bij,bwj->bwi", R0, axle_axis)
-        omega[:, :4] += spin[:, None, None] * axle_world
-    R = np.repeat(R0[:, None], 5, axis=1)
+        omega[:, :W] += spin[:, None, None] * axle_world
+    R = np.repeat(R0[:, None], W + 1, axis=1)
     I_world = np.einsum("bgij,bgjk,bglk->bgil", R, group_inertia, R)
     L = np.einsum("bgij,bgj->bgi", I_world, omega)
 
@@ -312,10 +368,14 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
         terrain, terrain_index = terrain_for_batch(scene, val, B)
         gp = np.concatenate([gp[:, :P], terrain_index[:, None].astype(float)], axis=1)
     drive = {"axle": 0, "external_world_y": 1}[scene["control.drive"]]
-    roles = np.zeros((3, B, 4))
-    roles[0][:, list(DRIVEN[scene["vehicle.driven"]])] = 1.0
-    roles[1][:, list(FRONT)] = 1.0
-    roles[2][:] = 1.0
+    if scene.vehicle is None:
+        roles = np.zeros((3, B, W))
+        roles[0][:, list(DRIVEN[scene["vehicle.driven"]])] = 1.0
+        roles[1][:, list(FRONT)] = 1.0
+        roles[2][:] = 1.0
+    else:
+        roles = np.stack([np.stack([V(f"vehicle.wheel.{i}.{k}") for i in range(W)], axis=1)
+                          for k in ("driven", "steer", "braked")])
     sched_t, sched_v = control_schedules(val, B)
     batch = Batch(
         n_vehicles=B, n_rim=n_rim, rim_offset=rim_offset, rim_mass=rim_mass,
@@ -328,7 +388,7 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
         x=x, v=v, L=L, R=R, wheel_torque=V("control.wheel_torque"),
         drive_mode=np.full(B, drive, dtype=np.int32), values=val, placement_shift=np.zeros(B),
         wheel_driven=roles[0], wheel_steered=roles[1], wheel_braked=roles[2],
-        kingpin=wheel_com_body, wheelbase=2.0 * hl,
+        kingpin=wheel_com_body, wheelbase=lay.wheelbase,
         max_drive_torque=V("vehicle.max_drive_torque"), max_wheel_speed=V("vehicle.max_wheel_speed"),
         max_brake_torque=V("vehicle.max_brake_torque"),
         max_steer_angle=np.radians(V("vehicle.max_steer_angle")),

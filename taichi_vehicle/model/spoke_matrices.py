@@ -39,13 +39,13 @@ import numpy as np
 
 
 def spoke_blocks(rim_offset, axle_offset, kingpin, damping):
-    """(C11, C12, C22), each (B, 4, 6, 6), of every wheel at rest (axle frame = body frame)."""
-    B, _, n_rim, _ = rim_offset.shape
-    ends = axle_offset.reshape(B, 4, 2, 3) - kingpin[:, :, None, :]           # e_s
-    r = rim_offset[:, :, :, None, :]                                          # (B, 4, n, 1, 3)
-    e = ends[:, :, None, :, :]                                                # (B, 4, 1, 2, 3)
+    """(C11, C12, C22), each (B, W, 6, 6), of every wheel at rest (axle frame = body frame)."""
+    B, W, n_rim, _ = rim_offset.shape
+    ends = axle_offset.reshape(B, W, 2, 3) - kingpin[:, :, None, :]           # e_s
+    r = rim_offset[:, :, :, None, :]                                          # (B, W, n, 1, 3)
+    e = ends[:, :, None, :, :]                                                # (B, W, 1, 2, 3)
     d = e - r
-    n = d / np.linalg.norm(d, axis=-1, keepdims=True)                         # (B, 4, n, 2, 3)
+    n = d / np.linalg.norm(d, axis=-1, keepdims=True)                         # (B, W, n, 2, 3)
     j = np.concatenate([n, np.cross(np.broadcast_to(r, n.shape), n)], axis=-1)
     jp = np.concatenate([n, np.cross(np.broadcast_to(e, n.shape), n)], axis=-1)
     D = np.asarray(damping, dtype=float)[:, None, None, None]
@@ -56,16 +56,16 @@ def spoke_blocks(rim_offset, axle_offset, kingpin, damping):
 
 
 def coupled_matrices(batch, dt: float, theta: float = 1.0) -> dict:
-    """``{A_inv, P, G, Q}`` (B, 4, 6, 6) and the body's ``M_b`` (B, 6, 6) for time step ``dt``
+    """``{A_inv, P, G, Q}`` (B, W, 6, 6) and the body's ``M_b`` (B, 6, 6) for time step ``dt``
     and the theta method's ``theta`` (see the module docstring); zero damping gives
     A_inv = M_w^-1 and P = G = Q = 0."""
     h = float(dt)
     C11, C12, C22 = spoke_blocks(batch.rim_offset, batch.axle_offset, batch.kingpin,
                                  float(theta) * np.asarray(batch.spring_damping, dtype=float))
-    B = batch.n_vehicles
-    Mw = np.zeros((B, 4, 6, 6))
-    Mw[:, :, :3, :3] = batch.group_mass[:, :4, None, None] * np.eye(3)
-    Mw[:, :, 3:, 3:] = batch.group_inertia[:, :4]
+    B, W = batch.n_vehicles, batch.n_wheels
+    Mw = np.zeros((B, W, 6, 6))
+    Mw[:, :, :3, :3] = batch.group_mass[:, :W, None, None] * np.eye(3)
+    Mw[:, :, 3:, 3:] = batch.group_inertia[:, :W]
     A_inv = np.linalg.inv(Mw + h * C11)
     C21 = np.swapaxes(C12, -1, -2)
     P = h * C21 @ A_inv
@@ -73,6 +73,6 @@ def coupled_matrices(batch, dt: float, theta: float = 1.0) -> dict:
     G = 0.5 * (G + np.swapaxes(G, -1, -2))
     Q = h * A_inv @ C12
     Mb = np.zeros((B, 6, 6))
-    Mb[:, :3, :3] = batch.group_mass[:, 4, None, None] * np.eye(3)
-    Mb[:, 3:, 3:] = batch.group_inertia[:, 4]
+    Mb[:, :3, :3] = batch.group_mass[:, W, None, None] * np.eye(3)
+    Mb[:, 3:, 3:] = batch.group_inertia[:, W]
     return {"A_inv": A_inv, "P": P, "G": G, "Q": Q, "M_b": Mb}

@@ -42,22 +42,22 @@ class ImplicitFrictionReference(NumpyReference):
     """B vehicles stepped with ``run.integrator = "implicit_friction"`` (see the module)."""
 
     def _step(self):
-        B, n, dt = self.B, self.n_rim, self.dt
+        B, n, dt, W = self.B, self.n_rim, self.dt, self.W
         x, v, L, omega = self._x, self._v, self._L, self._omega
         R = _rotate(self._R, omega, 0.5 * dt)
-        Rb, Rw = R[:, :, :, 4, None], R[:, :, :, :4, None]
+        Rb, Rw = R[:, :, :, W, None], R[:, :, :, :W, None]
         a = matvec(Rb, self.a_off)
-        pb, ub = x[:, :, 4, None] + a, v[:, :, 4, None] + cross(omega[:, :, 4, None], a)
+        pb, ub = x[:, :, W, None] + a, v[:, :, W, None] + cross(omega[:, :, W, None], a)
         rr = matvec(Rw, self.r0)
-        p, u = x[:, :, :4, None] + rr, v[:, :, :4, None] + cross(omega[:, :, :4, None], rr)
-        d = pb.reshape(3, B, 4, 2, 1) - p[:, :, :, None, :]
+        p, u = x[:, :, :W, None] + rr, v[:, :, :W, None] + cross(omega[:, :, :W, None], rr)
+        d = pb.reshape(3, B, W, 2, 1) - p[:, :, :, None, :]
         length = np.sqrt(dot(d, d))
         nv = d / length
-        T = self.S * (length - self.L0) + self.D * dot(nv, ub.reshape(3, B, 4, 2, 1) - u[:, :, :, None, :])
+        T = self.S * (length - self.L0) + self.D * dot(nv, ub.reshape(3, B, W, 2, 1) - u[:, :, :, None, :])
         f = T * nv
         # ground: every point; friction only on the body's points
-        P = np.concatenate([p.reshape(3, B, 4 * n), pb], axis=2)
-        U = np.concatenate([u.reshape(3, B, 4 * n), ub], axis=2)
+        P = np.concatenate([p.reshape(3, B, W * n), pb], axis=2)
+        U = np.concatenate([u.reshape(3, B, W * n), ub], axis=2)
         H, gx, gy, gz = self._H_grad(P[0], P[1], P[2], self.params[:, None, :])
         H = np.broadcast_to(H, P[0].shape)
         g = np.stack(np.broadcast_arrays(gx, gy, gz))
@@ -68,33 +68,33 @@ class ImplicitFrictionReference(NumpyReference):
         ut = U - un * nrm
         q = dot(ut, ut) + (self.reg * self.reg)[:, None]
         fric = np.where(q > 0, self.mu[:, None] * fn / np.sqrt(np.where(q > 0, q, 1.0)), 0.0)
-        fric[:, :4 * n] = 0.0
+        fric[:, :W * n] = 0.0
         Fg = fn * nrm - fric * ut
-        fp = f[:, :, :, 0] + f[:, :, :, 1] + Fg[:, :, :4 * n].reshape(3, B, 4, n)
+        fp = f[:, :, :, 0] + f[:, :, :, 1] + Fg[:, :, :W * n].reshape(3, B, W, n)
         F = self.grav_force.copy()
-        F[:, :, :4] += fp.sum(axis=-1)
+        F[:, :, :W] += fp.sum(axis=-1)
         Tq = np.zeros_like(F)
-        Tq[:, :, :4] = cross(rr, fp).sum(axis=-1)
+        Tq[:, :, :W] = cross(rr, fp).sum(axis=-1)
         axle = matvec(Rb, self.axis0)
         ey = np.zeros_like(axle)
         ey[1] = 1.0
         tw = self.torque * np.where(self.mode0, axle, ey)
-        Tq[:, :, :4] += tw
+        Tq[:, :, :W] += tw
         Fa = -f.sum(axis=-1)
-        F[:, :, 4] += Fg[:, :, 4 * n:].sum(axis=-1) + Fa.sum(axis=(-1, -2))
-        Tq[:, :, 4] += (cross(a, Fg[:, :, 4 * n:]).sum(axis=-1) + cross(a.reshape(3, B, 4, 2), Fa).sum(axis=(-1, -2))
+        F[:, :, W] += Fg[:, :, W * n:].sum(axis=-1) + Fa.sum(axis=(-1, -2))
+        Tq[:, :, W] += (cross(a, Fg[:, :, W * n:]).sum(axis=-1) + cross(a.reshape(3, B, W, 2), Fa).sum(axis=(-1, -2))
                         + np.where(self.mode0, -tw, 0.0).sum(axis=-1))
         # 3. each wheel's friction, solved
-        fnr = fn[:, :4 * n].reshape(B, 4, n)
+        fnr = fn[:, :W * n].reshape(B, W, n)
         N = fnr.sum(-1)
         has = N > 0
         w = fnr / np.where(has, N, 1.0)[..., None]
         rc = (rr * w).sum(-1)
-        nc = (nrm[:, :, :4 * n].reshape(3, B, 4, n) * w).sum(-1)
+        nc = (nrm[:, :, :W * n].reshape(3, B, W, n) * w).sum(-1)
         nc = nc / np.sqrt(np.where(has, dot(nc, nc), 1.0))
-        inv_m = self.inv_mass[:, :4]
-        Iinv = np.einsum("ikbw,klbw,jlbw->ijbw", R[:, :, :, :4], self.inv_I[:, :, :, :4], R[:, :, :, :4])
-        us = v[:, :, :4] + F[:, :, :4] * inv_m * dt + cross(np.einsum("ijbw,jbw->ibw", Iinv, L[:, :, :4] + Tq[:, :, :4] * dt), rc)
+        inv_m = self.inv_mass[:, :W]
+        Iinv = np.einsum("ikbw,klbw,jlbw->ijbw", R[:, :, :, :W], self.inv_I[:, :, :, :W], R[:, :, :, :W])
+        us = v[:, :, :W] + F[:, :, :W] * inv_m * dt + cross(np.einsum("ijbw,jbw->ibw", Iinv, L[:, :, :W] + Tq[:, :, :W] * dt), rc)
         uts = us - nc * dot(nc, us)
         Sx = np.zeros((3, 3) + rc.shape[1:])
         Sx[0, 1], Sx[0, 2], Sx[1, 0], Sx[1, 2], Sx[2, 0], Sx[2, 1] = -rc[2], rc[1], rc[2], -rc[0], -rc[1], rc[0]
@@ -108,8 +108,8 @@ class ImplicitFrictionReference(NumpyReference):
         slip = np.sqrt(dot(uts, uts))
         f_slip = -lim * uts / np.where(slip > 0, slip, 1.0)
         ff = np.where(has, np.where(np.sqrt(dot(f_stick, f_stick)) <= lim, f_stick, f_slip), 0.0)
-        F[:, :, :4] += ff
-        Tq[:, :, :4] += cross(rc, ff)
+        F[:, :, :W] += ff
+        Tq[:, :, :W] += cross(rc, ff)
         # 4. integrate; the second half of the rotation
         v_new = v + F * (self.inv_mass * dt)
         L_new = L + Tq * dt

@@ -7,7 +7,7 @@ whole-array operation over the batch: the only Python loop is over steps.
 Layout: vectors are stored component first, ``(3, B, ...)``, matrices
 ``(3, 3, B, ...)``, so that every component is one contiguous array and a cross
 product or matrix-vector product is a handful of elementwise operations. The
-accessors hand out the usual batch-first arrays ``(B, 5, 3)`` / ``(B, 5, 3, 3)``.
+accessors hand out the usual batch-first arrays ``(B, W + 1, 3)`` / ``(B, W + 1, 3, 3)``.
 
 The order of operations is the kernel's (PHYSICS.md, "One step"):
 
@@ -150,6 +150,7 @@ class NumpyReference:
         self.batch = batch
         self.B = B = batch.n_vehicles
         self.n_rim = n = batch.n_rim
+        self.W = W = batch.n_wheels                              # wheels; group W is the body
         self.dt = dt_.type(scene["run.dt"])
         self.orthonormalize_every = orthonormalize_every
         self.track_contacts = track_contacts
@@ -157,32 +158,32 @@ class NumpyReference:
         cast = lambda a: np.ascontiguousarray(a, dtype=dt_)  # noqa: E731
         comp = lambda a: cast(np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0))  # noqa: E731
         # model (as Model.load casts it: inverses in float64, then cast)
-        self.r0 = comp(batch.rim_offset)                         # (3, B, 4, n)
-        self.a_off = comp(batch.axle_offset)                     # (3, B, 8)
-        self.axis0 = comp(batch.axle_axis)                       # (3, B, 4)
-        self.L0 = cast(np.swapaxes(batch.spring_rest, -1, -2))   # (B, 4, 2, n)
+        self.r0 = comp(batch.rim_offset)                         # (3, B, W, n)
+        self.a_off = comp(batch.axle_offset)                     # (3, B, 2W)
+        self.axis0 = comp(batch.axle_axis)                       # (3, B, W)
+        self.L0 = cast(np.swapaxes(batch.spring_rest, -1, -2))   # (B, W, 2, n)
         self.S = cast(batch.spring_stiffness)[:, None, None, None]
         self.D = cast(batch.spring_damping)[:, None, None, None]
-        self.inv_mass = cast(1.0 / batch.group_mass)             # (B, 5)
-        self.inv_I = cast(np.moveaxis(np.linalg.inv(batch.group_inertia), (-2, -1), (0, 1)))  # (3, 3, B, 5)
+        self.inv_mass = cast(1.0 / batch.group_mass)             # (B, W + 1)
+        self.inv_I = cast(np.moveaxis(np.linalg.inv(batch.group_inertia), (-2, -1), (0, 1)))  # (3, 3, B, W + 1)
         self.params = cast(batch.ground_params)                  # (B, P)
         self.Sg = cast(batch.ground_stiffness)
         self.mu = cast(batch.ground_friction)
         self.cg = cast(batch.ground_damping)
         self.reg = cast(batch.ground_friction_reg)
         self.vmax2 = cast(batch.max_speed) * cast(batch.max_speed)
-        self.grav_force = np.zeros((3, B, 5), dtype=dt_)        # [0, 0, -g] / inv_mass
+        self.grav_force = np.zeros((3, B, W + 1), dtype=dt_)    # [0, 0, -g] / inv_mass
         self.grav_force[2] = -cast(batch.gravity)[:, None] / self.inv_mass
-        self.torque = cast(batch.wheel_torque)                   # (B, 4)
+        self.torque = cast(batch.wheel_torque)                   # (B, W)
         self.mode0 = (np.asarray(batch.drive_mode) == 0)[:, None]  # (B, 1)
         self.all_axle = bool(self.mode0.all())
         self._H, self._H_grad = ground_functions(scene.ground_expr, dt_)
-        self.n_points = 4 * n + 8
+        self.n_points = W * n + 2 * W
         self.set_state(batch.x, batch.v, batch.L, batch.R)
 
     # ------------------------------------------------------------------ state
     def set_state(self, x, v, L, R):
-        """Load group state (B, 5, 3) x, v, L and (B, 5, 3, 3) R; Omega, status and
+        """Load group state (B, W + 1, 3) x, v, L and (B, W + 1, 3, 3) R; Omega, status and
         counters as ``State.load`` sets them (Omega from R I0^-1 R^T L in float64)."""
         b = self.batch
         inv_I = np.linalg.inv(b.group_inertia)
@@ -227,7 +228,7 @@ class NumpyReference:
 
     def body_speed(self):
         """(B,) speed of each body's centre of mass."""
-        v = self._v[:, :, 4]
+        v = self._v[:, :, self.W]
         return np.sqrt(dot(v, v))
 
     def body_state(self) -> dict:
@@ -239,19 +240,19 @@ class NumpyReference:
     def contact_stats(self) -> dict:
         """Mean fractions over the steps taken since the last ``set_state``/``reset``."""
         n = max(self.contact_steps, 1)
-        return {"rim_fraction": self.rim_contacts / (n * self.B * 4 * self.n_rim),
-                "body_fraction": self.body_contacts / (n * self.B * 8),
-                "wheels_in_contact": self.wheel_contacts / (n * self.B * 4),
+        return {"rim_fraction": self.rim_contacts / (n * self.B * self.W * self.n_rim),
+                "body_fraction": self.body_contacts / (n * self.B * 2 * self.W),
+                "wheels_in_contact": self.wheel_contacts / (n * self.B * self.W),
                 "vehicles_in_contact": self.vehicle_contacts / (n * self.B),
                 "steps": self.contact_steps}
 
     def points(self):
-        """(B, n_points, 3) world position of every point (rim points, then the 8 axle points)."""
-        B, n = self.B, self.n_rim
-        rr = matvec(self._R[:, :, :, :4, None], self.r0)
-        a = matvec(self._R[:, :, :, 4, None], self.a_off)
-        p = np.concatenate([(self._x[:, :, :4, None] + rr).reshape(3, B, 4 * n),
-                            self._x[:, :, 4, None] + a], axis=2)
+        """(B, n_points, 3) world position of every point (rim points, then the 2W axle points)."""
+        B, n, W = self.B, self.n_rim, self.W
+        rr = matvec(self._R[:, :, :, :W, None], self.r0)
+        a = matvec(self._R[:, :, :, W, None], self.a_off)
+        p = np.concatenate([(self._x[:, :, :W, None] + rr).reshape(3, B, W * n),
+                            self._x[:, :, W, None] + a], axis=2)
         return np.moveaxis(p, 0, -1)
 
     # ------------------------------------------------------------------ stepping
@@ -294,30 +295,30 @@ class NumpyReference:
         return out
 
     def _step(self):
-        B, n, dt = self.B, self.n_rim, self.dt
+        B, n, dt, W = self.B, self.n_rim, self.dt, self.W
         x, v, L, omega = self._x, self._v, self._L, self._omega
         # 1. rotate every group with the previous Omega
         R = self._rotate(self._R, omega)
-        Rb = R[:, :, :, 4, None]                                 # (3, 3, B, 1)
-        Rw = R[:, :, :, :4, None]                                # (3, 3, B, 4, 1)
+        Rb = R[:, :, :, W, None]                                 # (3, 3, B, 1)
+        Rw = R[:, :, :, :W, None]                                # (3, 3, B, W, 1)
         # 2. point state from the groups' X, U, Omega (previous) and R (rotated)
-        a = matvec(Rb, self.a_off)                              # (3, B, 8) body-frame offsets turned
-        pb = x[:, :, 4, None] + a
-        ub = v[:, :, 4, None] + cross(omega[:, :, 4, None], a)
-        rr = matvec(Rw, self.r0)                                # (3, B, 4, n)
-        p = x[:, :, :4, None] + rr
-        u = v[:, :, :4, None] + cross(omega[:, :, :4, None], rr)
+        a = matvec(Rb, self.a_off)                              # (3, B, 2W) body-frame offsets turned
+        pb = x[:, :, W, None] + a
+        ub = v[:, :, W, None] + cross(omega[:, :, W, None], a)
+        rr = matvec(Rw, self.r0)                                # (3, B, W, n)
+        p = x[:, :, :W, None] + rr
+        u = v[:, :, :W, None] + cross(omega[:, :, :W, None], rr)
         # 3. springs: rim point (w, r) to axle ends (w, side); axes (3, B, wheel, side, rim point)
-        pa = pb.reshape(3, B, 4, 2, 1)
-        ua = ub.reshape(3, B, 4, 2, 1)
-        d = pa - p[:, :, :, None, :]                             # (3, B, 4, 2, n)
+        pa = pb.reshape(3, B, W, 2, 1)
+        ua = ub.reshape(3, B, W, 2, 1)
+        d = pa - p[:, :, :, None, :]                             # (3, B, W, 2, n)
         length = np.sqrt(dot(d, d))
         nv = d / length
         T = self.S * (length - self.L0) + self.D * dot(nv, ua - u[:, :, :, None, :])
         f = T * nv                                               # force on the rim point
         # 4. ground on every point, rim and body
-        P = np.concatenate([p.reshape(3, B, 4 * n), pb], axis=2)  # (3, B, 4n + 8)
-        U = np.concatenate([u.reshape(3, B, 4 * n), ub], axis=2)
+        P = np.concatenate([p.reshape(3, B, W * n), pb], axis=2)  # (3, B, Wn + 2W)
+        U = np.concatenate([u.reshape(3, B, W * n), ub], axis=2)
         H = self._H(P[0], P[1], P[2], self.params[:, None, :])
         contact = H < 0.0
         Fg = np.zeros_like(P)
@@ -345,22 +346,22 @@ class NumpyReference:
                 new = new[self.first_stick_step[new] < 0]
                 self.first_stick_step[new] = self.step_count + 1
         if self.track_contacts:
-            rim_c = contact[:, :4 * n]
+            rim_c = contact[:, :W * n]
             self.rim_contacts += int(np.count_nonzero(rim_c))
-            self.body_contacts += int(np.count_nonzero(contact[:, 4 * n:]))
-            wheel_c = rim_c.reshape(B, 4, n).any(axis=2)
+            self.body_contacts += int(np.count_nonzero(contact[:, W * n:]))
+            wheel_c = rim_c.reshape(B, W, n).any(axis=2)
             self.wheel_contacts += int(np.count_nonzero(wheel_c))
             self.vehicle_contacts += int(np.count_nonzero(wheel_c.any(axis=1)))
             self.contact_steps += 1
-        fp = (f[:, :, :, 0] + f[:, :, :, 1]) + Fg[:, :, :4 * n].reshape(3, B, 4, n)
-        fa = Fg[:, :, 4 * n:]                                    # (3, B, 8) ground on the axle points
+        fp = (f[:, :, :, 0] + f[:, :, :, 1]) + Fg[:, :, :W * n].reshape(3, B, W, n)
+        fa = Fg[:, :, W * n:]                                    # (3, B, 2W) ground on the axle points
         # 5.-6. forces and torques on each group: gravity, points, drive
-        F = self.grav_force.copy()                               # (3, B, 5)
-        F[:, :, :4] += fp.sum(axis=-1)
+        F = self.grav_force.copy()                               # (3, B, W + 1)
+        F[:, :, :W] += fp.sum(axis=-1)
         Tq = np.zeros_like(F)
-        Tq[:, :, :4] = cross(rr, fp).sum(axis=-1)
-        Fa = -f.sum(axis=-1)                                     # (3, B, 4, 2) spokes on the axle ends
-        axle_world = matvec(Rb, self.axis0)                     # (3, B, 4)
+        Tq[:, :, :W] = cross(rr, fp).sum(axis=-1)
+        Fa = -f.sum(axis=-1)                                     # (3, B, W, 2) spokes on the axle ends
+        axle_world = matvec(Rb, self.axis0)                     # (3, B, W)
         if self.all_axle:
             tw = self.torque * axle_world
             tb = -tw
@@ -369,10 +370,10 @@ class NumpyReference:
             ey[1] = 1.0
             tw = self.torque * np.where(self.mode0, axle_world, ey)
             tb = np.where(self.mode0, -tw, 0.0)
-        Tq[:, :, :4] += tw
-        a2 = a.reshape(3, B, 4, 2)
-        F[:, :, 4] += fa.sum(axis=-1) + Fa.sum(axis=(-1, -2))
-        Tq[:, :, 4] += (cross(a, fa).sum(axis=-1) + cross(a2, Fa).sum(axis=(-1, -2))
+        Tq[:, :, :W] += tw
+        a2 = a.reshape(3, B, W, 2)
+        F[:, :, W] += fa.sum(axis=-1) + Fa.sum(axis=(-1, -2))
+        Tq[:, :, W] += (cross(a, fa).sum(axis=-1) + cross(a2, Fa).sum(axis=(-1, -2))
                         + tb.sum(axis=-1))
         # 7. semi-implicit Euler, Omega with the rotated R
         v_new = v + F * (self.inv_mass * dt)

@@ -131,7 +131,9 @@ def render_dir(run_dir, vehicles=None, opts: Options | None = None, color_by: st
     sel = pts[frames][:, vehicles]
     fin = sel[np.isfinite(sel).all(-1)]
     region = (fin.min(0), fin.max(0)) if len(fin) else (np.full(3, -1.0), np.full(3, 1.0))
-    topo = Topology.build(int(data.get("n_rim", (pts.shape[2] - 8) // 4)), data.get("springs"))
+    W = int(data.get("n_wheels", 4))
+    topo = Topology.build(int(data.get("n_rim", (pts.shape[2] - 2 * W) // W)), data.get("springs"), W,
+                          data.get("wheel_centres"))
     gp = data.get("ground_params", np.zeros((B, 1)))
     dt = float(t[1] - t[0]) if len(t) > 1 else float(scene["run"]["frame_interval"])
     terrain = None
@@ -185,7 +187,7 @@ class LiveRenderer:
             cv = color_values(args.render_color_by, scene, gp)
         except ValueError as exc:
             raise SceneError(f"--render: {exc}") from None
-        topo = Topology.build(sim.n_rim, sim.batch.springs())
+        topo = Topology.of_batch(sim.batch)
         try:
             self.fr = FrameRenderer(out_dir, scene, topo, gp, vehicles, sim.points(), sim.steps_per_frame * sim.dt,
                                     opts, color_values=cv, color_label=args.render_color_by,

@@ -32,29 +32,43 @@ LIGHT_DIR = np.array([-0.3, -0.5, 0.8]) / np.linalg.norm([-0.3, -0.5, 0.8])     
 
 @dataclass(frozen=True)
 class Topology:
-    """Index pairs (into one vehicle's points) of the three kinds of lines."""
+    """Index pairs (into one vehicle's points) of the three kinds of lines, for W wheels of
+    n_rim rim points (the point order of :mod:`taichi_vehicle.model.build`)."""
 
     n_rim: int
     n_points: int
-    rims: np.ndarray     # (4*n_rim, 2)
+    rims: np.ndarray     # (W*n_rim, 2)
     spokes: np.ndarray   # (n_springs, 2)
-    body: np.ndarray     # (8, 2)
+    body: np.ndarray     # (2W, 2): each axle, and the frame through the inner axle ends
 
     @classmethod
-    def build(cls, n_rim: int, springs: np.ndarray | None = None) -> "Topology":
-        n_rim = int(n_rim)
-        w, r = np.meshgrid(np.arange(4), np.arange(n_rim), indexing="ij")
+    def build(cls, n_rim: int, springs: np.ndarray | None = None, n_wheels: int = 4,
+              centres: np.ndarray | None = None) -> "Topology":
+        """``centres``: (W, 2+) body-frame wheel centres (default: the paper's car's corners,
+        front right, front left, rear right, rear left); the frame joins the wheels' inner
+        axle ends in order around the vehicle."""
+        n_rim, W = int(n_rim), int(n_wheels)
+        w, r = np.meshgrid(np.arange(W), np.arange(n_rim), indexing="ij")
         rims = np.stack([w * n_rim + r, w * n_rim + (r + 1) % n_rim], axis=-1).reshape(-1, 2)
-        a = 4 * n_rim
+        a = W * n_rim
         if springs is None:
-            ws, rs, side = np.meshgrid(np.arange(4), np.arange(n_rim), np.arange(2), indexing="ij")
+            ws, rs, side = np.meshgrid(np.arange(W), np.arange(n_rim), np.arange(2), indexing="ij")
             springs = np.stack([(ws * n_rim + rs).ravel(), (a + 2 * ws + side).ravel()], axis=1)
-        # wheels 0 FR (y-), 1 FL (y+), 2 RR (y-), 3 RL (y+); end 2w is at y - half_axle
-        axles = [(a + 2 * k, a + 2 * k + 1) for k in range(4)]
-        inner = [a + 1, a + 2, a + 6, a + 5]            # FR, FL, RL, RR inner axle ends
-        frame = [(inner[i], inner[(i + 1) % 4]) for i in range(4)]
+        if centres is None:
+            centres = np.array([[1, -1], [1, 1], [-1, -1], [-1, 1]], dtype=float)[:W]
+        c = np.asarray(centres, dtype=float)[:, :2]
+        # end 2w is at y - half_axle: the inner end of a right wheel (y < 0) is 2w + 1
+        inner = [a + 2 * k + (1 if c[k, 1] < 0 else 0) for k in range(W)]
+        ring = np.argsort(np.arctan2(c[:, 1] - c[:, 1].mean(), c[:, 0] - c[:, 0].mean()), kind="stable")
+        axles = [(a + 2 * k, a + 2 * k + 1) for k in range(W)]
+        frame = [(inner[ring[i]], inner[ring[(i + 1) % W]]) for i in range(W)] if W > 1 else []
         body = np.array(axles + frame, dtype=np.int64)
-        return cls(n_rim, a + 8, rims.astype(np.int64), np.asarray(springs, dtype=np.int64), body)
+        return cls(n_rim, a + 2 * W, rims.astype(np.int64), np.asarray(springs, dtype=np.int64), body)
+
+    @classmethod
+    def of_batch(cls, batch) -> "Topology":
+        """The lines of a :class:`~taichi_vehicle.model.build.Batch`'s vehicles."""
+        return cls.build(batch.n_rim, batch.springs(), batch.n_wheels, batch.kingpin[0])
 
 
 def parse_size(text: str) -> tuple[int, int]:

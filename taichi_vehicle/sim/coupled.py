@@ -39,7 +39,7 @@ class CoupledWheels:
         h = vmax2 * 0.0 + dt
         S = load_rows(sp.M_b, (pk,), 36)
         rhs = ti.Matrix.rows([h * 0.0] * 6)
-        for w in range(4):
+        for w in range(self.n_wheels):
             wf = self._wheel_forces(d, pk, q, w, dt, xb, vb, wb, Rb, steer, throttle, brake)
             Fw, Tw, Fs, Ts, dw, fn_sum, Rw = wf.F, wf.T, wf.Fs, wf.Ts, wf.deepest, wf.fn, wf.R
             n_sum, r_sum, brk = wf.n_sum, wf.r_sum, wf.brake
@@ -68,7 +68,7 @@ class CoupledWheels:
         rhs += ti.Matrix.rows([row(fb, 0) * h, row(fb, 1) * h, row(fb, 2) * h,
                                row(tb, 0) * h, row(tb, 1) * h, row(tb, 2) * h])
         dqb = solve6(S, rhs)
-        for w in range(4):
+        for w in range(self.n_wheels):
             a = load_rows(sp.aux, (pk, w), 24)
             Fw, Tw = vec3(row(a, 0), row(a, 1), row(a, 2)), vec3(row(a, 3), row(a, 4), row(a, 5))
             y = ti.Matrix.rows([row(a, 6), row(a, 7), row(a, 8), row(a, 9), row(a, 10), row(a, 11)])

@@ -35,26 +35,30 @@ class Bound:
         """Every lane field of this object, in the order they were made."""
         return [v for v in vars(self).values() if hasattr(v, "trail")]
 
+
 @ti.data_oriented
 class Model(Bound):
     """Static per-vehicle parameters (shapes as handed out, batch axis first).
 
+    W is the topology's wheel count (``n_wheels``; the paper's car: 4), group W the body.
+
     Fields:
-      rim_offset: (B, 4, n_rim, 3) body-frame offsets of rim points from their wheel's COM
-      rim_mass: (B, 4) mass of one rim point of each wheel
-      axle_offset: (B, 8, 3) body-frame offsets of the axle points from the body's COM
-      axle_mass: (B, 8) mass of each axle point
-      axle_axis: (B, 4, 3) body-frame unit axle direction of each wheel
-      spring_rest: (B, 4, n_rim, 2) rest length, rim point to axle end 0 / 1
+      rim_offset: (B, W, n_rim, 3) body-frame offsets of rim points from their wheel's COM
+      rim_mass: (B, W) mass of one rim point of each wheel
+      axle_offset: (B, 2W, 3) body-frame offsets of the axle points from the body's COM
+      axle_mass: (B, 2W) mass of each axle point
+      axle_axis: (B, W, 3) body-frame unit axle direction of each wheel
+      spring_rest: (B, W, n_rim, 2) rest length, rim point to axle end 0 / 1
       spring_stiffness, spring_damping: (B,) S and D of every spoke
-      inv_mass: (B, 5) 1 / mass of each group (0..3 wheels, 4 body)
-      inv_inertia: (B, 5, 9) body-frame inverse inertia tensor of each group, row-major
+      inv_mass: (B, W + 1) 1 / mass of each group (0..W-1 wheels, W body)
+      inv_inertia: (B, W + 1, 9) body-frame inverse inertia tensor of each group, row-major
       ground_params: (B, P) parameters of the ground expression
       ground_stiffness, ground_friction, ground_damping, ground_friction_reg: (B,)
       gravity: (B,) m/s^2 along -z
       max_speed: (B,) speed above which a vehicle is marked diverged
-      wheel_driven, wheel_steered, wheel_braked: (B, 4) wheel roles, 1 or 0
-      kingpin: (B, 4, 3) body-frame wheel centres, the steering axes (body z through them)
+      wheel_driven, wheel_braked: (B, W) each wheel's share of the drive and brake torque;
+        wheel_steered: (B, W) its steer gain (0 fixed, 1 the paper's front wheels)
+      kingpin: (B, W, 3) body-frame wheel centres, the steering axes (body z through them)
       wheelbase: (B,) front to rear axle (Ackermann geometry)
       max_drive_torque, max_brake_torque: (B,) N m per wheel at throttle 1 / brake 1
       max_wheel_speed: (B,) rad/s relative to the body beyond which no drive torque (0: none)
@@ -68,22 +72,22 @@ class Model(Bound):
     ROLES = ("wheel_driven", "wheel_steered", "wheel_braked")
 
     def __init__(self, batch: Batch, dtype, lanes: Lanes, load: bool = True):
-        n = batch.n_rim
-        self.lanes, self.n_rim, self.dtype = lanes, n, dtype
+        n, W = batch.n_rim, batch.n_wheels
+        self.lanes, self.n_rim, self.n_wheels, self.dtype = lanes, n, W, dtype
         F = lanes.field
-        self.rim_offset = F(dtype, (4, n, 3))
-        self.rim_mass = F(dtype, (4,))
-        self.axle_offset = F(dtype, (8, 3))
-        self.axle_mass = F(dtype, (8,))
-        self.axle_axis = F(dtype, (4, 3))
-        self.spring_rest = F(dtype, (4, n, 2))
-        self.inv_mass = F(dtype, (5,))
-        self.inv_inertia = F(dtype, (5, 9))
+        self.rim_offset = F(dtype, (W, n, 3))
+        self.rim_mass = F(dtype, (W,))
+        self.axle_offset = F(dtype, (2 * W, 3))
+        self.axle_mass = F(dtype, (2 * W,))
+        self.axle_axis = F(dtype, (W, 3))
+        self.spring_rest = F(dtype, (W, n, 2))
+        self.inv_mass = F(dtype, (W + 1,))
+        self.inv_inertia = F(dtype, (W + 1, 9))
         self.n_params = batch.ground_params.shape[1]
         self.ground_params = F(dtype, (self.n_params,))
-        self.kingpin = F(dtype, (4, 3))
+        self.kingpin = F(dtype, (W, 3))
         for k in self.ROLES:
-            setattr(self, k, F(dtype, (4,)))
+            setattr(self, k, F(dtype, (W,)))
         for k in self.SCALARS:
             setattr(self, k, F(dtype))
         if load:
@@ -107,7 +111,7 @@ class Model(Bound):
             (self.axle_axis, b.axle_axis),
             (self.spring_rest, b.spring_rest),
             (self.inv_mass, 1.0 / b.group_mass),
-            (self.inv_inertia, np.linalg.inv(b.group_inertia).reshape(b.n_vehicles, 5, 9)),
+            (self.inv_inertia, np.linalg.inv(b.group_inertia).reshape(b.n_vehicles, b.n_wheels + 1, 9)),
             (self.ground_params, b.ground_params),
             (self.kingpin, b.kingpin),
             *[(getattr(self, k), getattr(b, k)) for k in self.ROLES],
@@ -124,18 +128,18 @@ class Model(Bound):
 
 @ti.data_oriented
 class State(Bound):
-    """Dynamic state of each rigid group (0..3 wheels, 4 body) and per-vehicle status.
+    """Dynamic state of each rigid group (0..W-1 wheels, W body) and per-vehicle status.
 
-    Fields (shapes as handed out by :meth:`to_numpy`):
-      x: (B, 5, 3) centre of mass, world
-      v: (B, 5, 3) velocity of the centre of mass
-      L: (B, 5, 3) angular momentum about the centre of mass
-      R: (B, 5, 3, 3) orientation, body frame -> world (stored row-major as 9 values)
-      omega: (B, 5, 3) angular velocity (R I0^-1 R^T L)
+    Fields (shapes as handed out by :meth:`to_numpy`; G = W + 1 groups):
+      x: (B, G, 3) centre of mass, world
+      v: (B, G, 3) velocity of the centre of mass
+      L: (B, G, 3) angular momentum about the centre of mass
+      R: (B, G, 3, 3) orientation, body frame -> world (stored row-major as 9 values)
+      omega: (B, G, 3) angular velocity (R I0^-1 R^T L)
       status: (B,) i32 0 ok, 1 diverged (then frozen)
       diverged_step: (B,) i64 step at which the vehicle diverged, -1 if it did not
       max_penetration: (B,) deepest penetration of any point below the ground so far, m
-      wheel_normal_force: (B, 4) ground normal force on each wheel's rim at the last step, N
+      wheel_normal_force: (B, W) ground normal force on each wheel's rim at the last step, N
       steer_angle: (B,) steering angle now (rate-limited towards steer * max_steer_angle), rad
       X: (B, n_points, 3) world positions of all points, filled by ``write_points``
     """
@@ -143,15 +147,16 @@ class State(Bound):
     def __init__(self, batch: Batch, dtype, lanes: Lanes, load: bool = True):
         self.lanes = lanes
         F = lanes.field
-        self.x = F(dtype, (5, 3))
-        self.v = F(dtype, (5, 3))
-        self.L = F(dtype, (5, 3))
-        self.R = F(dtype, (5, 9))
-        self.omega = F(dtype, (5, 3))
+        G = batch.n_wheels + 1
+        self.x = F(dtype, (G, 3))
+        self.v = F(dtype, (G, 3))
+        self.L = F(dtype, (G, 3))
+        self.R = F(dtype, (G, 9))
+        self.omega = F(dtype, (G, 3))
         self.status = F(ti.i32)
         self.diverged_step = F(ti.i64)
         self.max_penetration = F(dtype)
-        self.wheel_normal_force = F(dtype, (4,))
+        self.wheel_normal_force = F(dtype, (batch.n_wheels,))
         self.steer_angle = F(dtype)
         self.X = F(dtype, (batch.n_points, 3))
         if load:
@@ -173,7 +178,7 @@ class State(Bound):
             (self.x, b.x),
             (self.v, b.v),
             (self.L, b.L),
-            (self.R, b.R.reshape(B, 5, 9)),
+            (self.R, b.R.reshape(B, b.n_wheels + 1, 9)),
             (self.omega, np.einsum("bgij,bgjk,bglk,bgl->bgi", b.R, inv_I, b.R, b.L)),
             (self.status, 0),
             (self.diverged_step, -1),
@@ -186,7 +191,7 @@ class State(Bound):
         names = ("x", "v", "L", "omega", "status", "diverged_step", "max_penetration",
                  "wheel_normal_force", "steer_angle", "R")
         out = dict(zip(names, self.lanes.get_many([getattr(self, k) for k in names])))
-        out["R"] = out["R"].reshape(-1, 5, 3, 3)
+        out["R"] = out["R"].reshape(out["R"].shape[0], -1, 3, 3)
         return out
 
     def points(self) -> np.ndarray:
@@ -201,7 +206,7 @@ class Control(Bound):
       schedule_t: (B, 3, K) knot times (s) of the throttle, brake and steer schedules
       schedule_v: (B, 3, K) knot values; piecewise linear in time, held before the first
         and after the last knot (a constant command has all K values equal)
-      wheel_torque: (B, 4) extra drive torque on each wheel, N m
+      wheel_torque: (B, W) extra drive torque on each wheel, N m
       drive_mode: (B,) i32 0 about the axle with reaction on the body, 1 external about world +y
     """
 
@@ -213,7 +218,8 @@ class Control(Bound):
         self.n_knots = batch.schedule_t.shape[2]
         self.schedule_t = lanes.field(dtype, (3, self.n_knots))
         self.schedule_v = lanes.field(dtype, (3, self.n_knots))
-        self.wheel_torque = lanes.field(dtype, (4,))
+        self.n_wheels = batch.n_wheels
+        self.wheel_torque = lanes.field(dtype, (batch.n_wheels,))
         self.drive_mode = lanes.field(ti.i32)
         if load:
             self.load(batch)
@@ -273,8 +279,8 @@ class Control(Bound):
         self.lanes.put_many([(self.schedule_t, self._t), (self.schedule_v, self._v)])
 
     def set_wheel_torque(self, torque) -> None:
-        """Set the extra drive torque: one value, (B,) per vehicle or (B, 4) per wheel."""
+        """Set the extra drive torque: one value, (B,) per vehicle or (B, W) per wheel."""
         t = np.asarray(torque, dtype=float)
         if t.ndim == 1:
             t = t[:, None]
-        self.lanes.put(self.wheel_torque, np.broadcast_to(t, (self.lanes.n_vehicles, 4)))
+        self.lanes.put(self.wheel_torque, np.broadcast_to(t, (self.lanes.n_vehicles, self.n_wheels)))

@@ -33,32 +33,44 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from ..model.build import BODY
 from .lanes import dot, load_rows, matvec, select_rows, store_cols, store_rows, vec3
 from .passes.apply_steering import update_steer_angle
 from .passes.rotate_rigid_groups import orthonormalize, rotate_group
 from .coupled import CoupledWheels
 from .stages import Stages
 
-# per-frame record columns: body_com 3, body_vel 3, wheel_spin 4, body_R 9, body_omega 3,
-# wheel_normal_force 4
-RECORDS = {"body_com": 3, "body_vel": 3, "wheel_spin": 4, "body_R": 9, "body_omega": 3,
-           "wheel_normal_force": 4}
-RECORD_COLUMNS = sum(RECORDS.values())
-#: each record's first column
-COLUMN = {k: sum(list(RECORDS.values())[:i]) for i, k in enumerate(RECORDS)}
+
+def record_columns(n_wheels: int) -> dict:
+    """The per-frame records and their widths for W = ``n_wheels`` wheels, in column order:
+    body_com 3, body_vel 3, wheel_spin W, body_R 9, body_omega 3, wheel_normal_force W."""
+    return {"body_com": 3, "body_vel": 3, "wheel_spin": n_wheels, "body_R": 9, "body_omega": 3,
+            "wheel_normal_force": n_wheels}
+
+
+def first_columns(n_wheels: int) -> dict:
+    """Each record's first column."""
+    widths = record_columns(n_wheels)
+    return {k: sum(list(widths.values())[:i]) for i, k in enumerate(widths)}
+
+
+def n_record_columns(n_wheels: int) -> int:
+    """The record columns of a frame with W = ``n_wheels`` wheels."""
+    return sum(record_columns(n_wheels).values())
+
 
 
 @dataclass(frozen=True)
 class KernelSpec:
     """The compile-time constants of the fused kernel (``ti.static``): what it is compiled for.
 
-    n_rim: rim points per wheel; fast: polynomial sin/cos (float32 runs); split_rotation,
+    n_wheels: the topology's wheel count W (the body is group W); n_rim: rim points per
+    wheel; fast: polynomial sin/cos (float32 runs); split_rotation,
     implicit_spokes, implicit_friction: the scheme's traits (config/integrators.py);
     branch_free: the ground contact computed in every lane and masked (cheap gradients,
     several lanes); heightmap: the ground calls heightmap(x, y); pure_heightmap: H is
     exactly z - heightmap(x, y)."""
 
+    n_wheels: int
     n_rim: int
     fast: bool
     split_rotation: bool
@@ -72,12 +84,12 @@ class KernelSpec:
 @ti.data_oriented
 class FrameBuffers:
     """The per-launch frame records: one lane field ``rec`` of ``(frames, capacity,
-    RECORD_COLUMNS)`` L-vectors (a batch writes its own packs), columns in the order and
-    widths of ``RECORDS`` (from ``COLUMN``)."""
+    columns)`` L-vectors (a batch writes its own packs), columns in the order and widths of
+    :func:`record_columns` (first columns: :func:`first_columns`)."""
 
-    def __init__(self, lanes, dtype, frames: int):
+    def __init__(self, lanes, dtype, frames: int, n_wheels: int):
         self.frames = int(frames)
-        self.rec = ti.Vector.field(lanes.L, dtype, (self.frames, lanes.capacity, RECORD_COLUMNS))
+        self.rec = ti.Vector.field(lanes.L, dtype, (self.frames, lanes.capacity, n_record_columns(n_wheels)))
 
 
 #: what the kernel reads and writes, by name (a compile-time bundle the stages take as ``d``):
@@ -106,6 +118,10 @@ class StepKernel(Stages, CoupledWheels):
         self.d = Data(model, state, control, spokes, terrain, frames.rec)
         self.L, self.n_knots, self.n_params = lanes.L, control.n_knots, model.n_params
         self.n_rim, self.fast = spec.n_rim, spec.fast
+        #: the wheel count W and the body's group index (W): compile-time constants
+        self.n_wheels = self.body = spec.n_wheels
+        #: each record's first column (a named tuple: compile-time constants in the kernel)
+        self.col = namedtuple("Columns", list(record_columns(1)))(**first_columns(spec.n_wheels))
         self._split_rotation, self._implicit_spokes = spec.split_rotation, spec.implicit_spokes
         self._implicit_friction = spec.implicit_friction
         self._branch_free, self._heightmap, self._pure_heightmap = spec.branch_free, spec.heightmap, spec.pure_heightmap
@@ -153,7 +169,7 @@ class StepKernel(Stages, CoupledWheels):
                 pk = p0 + t // spread
                 # the body's state lives in registers for the whole launch; the wheels'
                 # in State (one load and store per substep, L1-resident)
-                I = (pk, BODY)
+                I = (pk, ti.static(self.body))
                 xb, vb = load_rows(s.x, I, 3), load_rows(s.v, I, 3)
                 Lb, wb, Rb = load_rows(s.L, I, 3), load_rows(s.omega, I, 3), load_rows(s.R, I, 9)
                 vmax2 = m.max_speed[pk] * m.max_speed[pk]
@@ -204,20 +220,21 @@ class StepKernel(Stages, CoupledWheels):
                         # end of frame: remove round-off drift of the orientations, record it
                         # (frozen vehicles keep their state exactly)
                         Rb = select_rows(alive, orthonormalize(Rb), Rb)
-                        for w in range(4):
+                        for w in range(self.n_wheels):
                             Rw = load_rows(s.R, (pk, w), 9)
                             store_rows(s.R, (pk, w), select_rows(alive, orthonormalize(Rw), Rw))
                         nan3 = vec3(nan, nan, nan)
                         out = ti.static(d.rec)
-                        store_cols(out, (f, pk), COLUMN["body_com"], select_rows(alive, xb, nan3))
-                        store_cols(out, (f, pk), COLUMN["body_vel"], select_rows(alive, vb, nan3))
-                        store_cols(out, (f, pk), COLUMN["body_omega"], select_rows(alive, wb, nan3))
-                        store_cols(out, (f, pk), COLUMN["body_R"], select_rows(alive, Rb, Rb * ti.math.nan))
-                        for w in range(4):
+                        col = ti.static(self.col)
+                        store_cols(out, (f, pk), col.body_com, select_rows(alive, xb, nan3))
+                        store_cols(out, (f, pk), col.body_vel, select_rows(alive, vb, nan3))
+                        store_cols(out, (f, pk), col.body_omega, select_rows(alive, wb, nan3))
+                        store_cols(out, (f, pk), col.body_R, select_rows(alive, Rb, Rb * ti.math.nan))
+                        for w in range(self.n_wheels):
                             axis = matvec(Rb, self._axle_geometry(d, pk, w, steer).axis)
-                            out[f, pk, ti.static(COLUMN["wheel_spin"]) + w] = ti.select(
+                            out[f, pk, col.wheel_spin + w] = ti.select(
                                 alive, dot(load_rows(s.omega, (pk, w), 3), axis), nan)
-                            out[f, pk, ti.static(COLUMN["wheel_normal_force"]) + w] = ti.select(
+                            out[f, pk, col.wheel_normal_force + w] = ti.select(
                                 alive, s.wheel_normal_force[pk, w], nan)
                 store_rows(s.x, I, xb)
                 store_rows(s.v, I, vb)
@@ -236,24 +253,24 @@ class StepKernel(Stages, CoupledWheels):
         # Model: rim_offset, axle geometry; Data in: State x, R, steer_angle; Data out: State X"""
         d = ti.static(self.d)
         m, s = d.m, d.s
-        for p, w, r in ti.ndrange(n_packs, 4, self.n_rim):
+        for p, w, r in ti.ndrange(n_packs, self.n_wheels, self.n_rim):
             pk = p0 + p
             X = load_rows(s.x, (pk, w), 3) + matvec(load_rows(s.R, (pk, w), 9),
                                                     load_rows(m.rim_offset, (pk, w, r), 3))
             store_rows(s.X, (pk, w * self.n_rim + r), X)
-        for p, w in ti.ndrange(n_packs, 4):
+        for p, w in ti.ndrange(n_packs, self.n_wheels):
             pk = p0 + p
             geo = self._axle_geometry(d, pk, w, s.steer_angle[pk])
-            xb, Rb = load_rows(s.x, (pk, BODY), 3), load_rows(s.R, (pk, BODY), 9)
-            store_rows(s.X, (pk, 4 * self.n_rim + 2 * w), xb + matvec(Rb, geo.a0))
-            store_rows(s.X, (pk, 4 * self.n_rim + 2 * w + 1), xb + matvec(Rb, geo.a1))
+            xb, Rb = load_rows(s.x, (pk, self.body), 3), load_rows(s.R, (pk, self.body), 9)
+            store_rows(s.X, (pk, self.n_wheels * self.n_rim + 2 * w), xb + matvec(Rb, geo.a0))
+            store_rows(s.X, (pk, self.n_wheels * self.n_rim + 2 * w + 1), xb + matvec(Rb, geo.a1))
 
     @ti.kernel
     def _copy_records(self, k: ti.i32, p0: ti.i32, out: ti.types.ndarray()):
         """The first k frames of packs [p0, p0 + n) of the record field into a (k, n,
-        RECORD_COLUMNS, L) array."""
+        columns, L) array."""
         rec = ti.static(self.d.rec)
-        for f, p, c in ti.ndrange(k, out.shape[1], RECORD_COLUMNS):
+        for f, p, c in ti.ndrange(k, out.shape[1], out.shape[2]):
             for j in ti.static(range(self.L)):
                 out[f, p, c, j] = rec[f, p0 + p, c][j]
 
@@ -261,10 +278,11 @@ class StepKernel(Stages, CoupledWheels):
         """Records of the last launch's k frames of the batch at ``lanes`` (its packs), batch
         axis second: (k, B, ...)."""
         dt = np.float32 if self.dtype == ti.f32 else np.float64
-        buf = np.empty((k, lanes.n_packs, RECORD_COLUMNS, lanes.L), dtype=dt)
+        widths = record_columns(self.n_wheels)
+        buf = np.empty((k, lanes.n_packs, sum(widths.values()), lanes.L), dtype=dt)
         self._copy_records(k, lanes.p0, buf)
         out, c0 = {}, 0
-        for name, width in RECORDS.items():
+        for name, width in widths.items():
             out[name] = lanes.unpack(buf[:, :, c0:c0 + width], 1)
             c0 += width
         out["body_R"] = out["body_R"].reshape(k, lanes.n_vehicles, 3, 3)

@@ -7,7 +7,7 @@ import taichi as ti
 
 from ..memory import MemoryLimitError, available_bytes, format_bytes
 from ..config.scene import SceneError
-from .kernel import RECORD_COLUMNS
+from .kernel import n_record_columns
 
 
 def check_dt_resolves(dt: float, fp, source: str = "<scene>") -> None:
@@ -23,10 +23,11 @@ def check_dt_resolves(dt: float, fp, source: str = "<scene>") -> None:
                          f"{' or run.precision = f64' if fp == ti.f32 else ''}")
 
 
-def check_records_memory(n_frames: int, n_vehicles: int, n_points: int = 0, where: str = "") -> None:
+def check_records_memory(n_frames: int, n_vehicles: int, n_points: int = 0, where: str = "",
+                         n_wheels: int = 4) -> None:
     """Refuse a run whose records (every frame kept in memory, float64) would not fit in
     the memory available now, with both figures."""
-    per_frame = 8 * n_vehicles * (RECORD_COLUMNS + 3 * n_points)
+    per_frame = 8 * n_vehicles * (n_record_columns(n_wheels) + 3 * n_points)
     need, have = n_frames * per_frame, available_bytes()
     if have is not None and need > have:
         raise MemoryLimitError(

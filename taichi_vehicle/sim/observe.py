@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.build import BODY
 from .heights import heights_at
 
 
@@ -30,36 +29,37 @@ def quaternion(R: np.ndarray) -> np.ndarray:
 
 
 def wheel_angles(batch, steer: np.ndarray) -> np.ndarray:
-    """(B, 4) steering angle of each wheel (as the kernel's apply_steering computes it)."""
+    """(B, W) steering angle of each wheel (as the kernel's apply_steering computes it)."""
     d = steer[:, None]
     td = np.tan(d)
     y = batch.kingpin[:, :, 1]
     L = batch.wheelbase[:, None]
     ack = np.arctan2(L * td, L - y * td)
     ang = np.where(batch.ackermann[:, None] > 0.5, ack, d)
-    return np.where(batch.wheel_steered > 0.5, ang, 0.0)
+    return np.where(batch.wheel_steered != 0.0, batch.wheel_steered * ang, 0.0)
 
 
 def observe(sim) -> dict:
     """The observation dict of every vehicle (see the module docstring); keys and shapes:
     ``position (B, 3)``, ``R (B, 3, 3)`` body frame -> world, ``quat (B, 4)``,
     ``velocity``, ``angular_velocity`` (B, 3) world, ``velocity_body``,
-    ``angular_velocity_body`` (B, 3), ``wheel_spin (B, 4)`` about each axle relative to the
-    body, rad/s, ``wheel_contact (B, 4)`` bool, ``wheel_normal_force (B, 4)`` N,
+    ``angular_velocity_body`` (B, 3), ``wheel_spin (B, W)`` about each axle relative to the
+    body, rad/s, ``wheel_contact (B, W)`` bool, ``wheel_normal_force (B, W)`` N (W wheels),
     ``steer_angle (B,)`` rad, ``status (B,)`` 0 ok 1 diverged, ``time`` s."""
     st = sim.state.to_numpy()
     b = sim.batch
-    R = st["R"][:, BODY]
-    v, w = st["v"][:, BODY], st["omega"][:, BODY]
+    g = b.body                                   # the body's group (after the wheels)
+    R = st["R"][:, g]
+    v, w = st["v"][:, g], st["omega"][:, g]
     ang = wheel_angles(b, st["steer_angle"])
     c, s = np.cos(ang), np.sin(ang)
     a = b.axle_axis
     axis_body = np.stack([c * a[..., 0] - s * a[..., 1], s * a[..., 0] + c * a[..., 1], a[..., 2]], axis=-1)
     axis = np.einsum("bij,bwj->bwi", R, axis_body)
-    spin = np.einsum("bwi,bwi->bw", st["omega"][:, :BODY] - w[:, None, :], axis)
+    spin = np.einsum("bwi,bwi->bw", st["omega"][:, :g] - w[:, None, :], axis)
     fn = st["wheel_normal_force"]
     return {
-        "position": st["x"][:, BODY], "R": R, "quat": quaternion(R),
+        "position": st["x"][:, g], "R": R, "quat": quaternion(R),
         "velocity": v, "angular_velocity": w,
         "velocity_body": np.einsum("bji,bj->bi", R, v),
         "angular_velocity_body": np.einsum("bji,bj->bi", R, w),

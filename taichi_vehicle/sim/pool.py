@@ -5,8 +5,8 @@ compiles again, and fields sized by the batch put the batch size into the compil
 offline cache's too). A :class:`Pool` holds the fields of one *kind* of batch, everything the
 compiled kernel depends on (the precision, the lane width, the :class:`KernelSpec`, the
 ground, the shapes of the control schedules, ground parameters and points; see
-``Simulator._kind``), for a *capacity* of packs (:func:`capacity_class`: a power of two, at
-least :data:`MIN_PACKS`), and the :class:`~taichi_vehicle.sim.kernel.StepKernel` compiled over
+``Simulator._kind``), for a *capacity* of packs (:func:`capacity_class`: room for at least
+:data:`MIN_VEHICLES` vehicles, then powers of two), and the :class:`~taichi_vehicle.sim.kernel.StepKernel` compiled over
 them. A Simulator leases packs ``[p0, p0 + n_packs)`` and launches the pool's kernel over them
 (the kernel takes the range as arguments): the second Simulator of a kind compiles nothing, and
 every batch size of one capacity class gives the same compile key, so a new process finds it
@@ -28,14 +28,14 @@ import taichi as ti
 
 from .packing import Lanes
 
-#: the smallest capacity of a shared pool, in packs
-MIN_PACKS = 64
+#: the smallest capacity of a shared pool, in vehicles (64 packs of 8 lanes, 512 of 1)
+MIN_VEHICLES = 512
 
 
-def capacity_class(n_packs: int) -> int:
-    """The capacity of the pool for a batch of ``n_packs`` packs: the next power of two, at
-    least :data:`MIN_PACKS`."""
-    cap = MIN_PACKS
+def capacity_class(n_packs: int, lanes: int) -> int:
+    """The capacity, in packs of ``lanes`` vehicles, of the pool for a batch of ``n_packs``
+    packs: room for :data:`MIN_VEHICLES` vehicles, doubled until the batch fits."""
+    cap = max(1, -(-MIN_VEHICLES // int(lanes)))
     while cap < n_packs:
         cap *= 2
     return cap
@@ -123,12 +123,13 @@ def registry() -> dict:
     return pools
 
 
-def pool_for(kind, n_packs: int, make, shared: bool = True) -> Pool:
-    """The pool of ``kind`` for a batch of ``n_packs`` packs, made by ``make(capacity)`` if this
-    runtime has none yet; ``shared=False``: a private pool of exactly ``n_packs``."""
+def pool_for(kind, n_packs: int, lanes: int, make, shared: bool = True) -> Pool:
+    """The pool of ``kind`` for a batch of ``n_packs`` packs of ``lanes``, made by
+    ``make(capacity)`` if this runtime has none yet; ``shared=False``: a private pool of
+    exactly ``n_packs``."""
     if not shared:
         return make(n_packs)
-    cap = capacity_class(n_packs)
+    cap = capacity_class(n_packs, lanes)
     pools = registry()
     pool = pools.get((kind, cap))
     if pool is None:

@@ -12,9 +12,9 @@ class Records:
     """Frames recorded so far; frame 0 is the state the run started from.
 
     Arrays (``as_arrays``): ``t (F,)``, ``body_com (F, B, 3)``, ``body_vel (F, B, 3)``,
-    ``wheel_spin (F, B, 4)`` (angular speed of each wheel about its axle, rad/s),
+    ``wheel_spin (F, B, W)`` (angular speed of each wheel about its axle, rad/s),
     ``body_R (F, B, 3, 3)`` (orientation, body frame -> world), ``body_omega (F, B, 3)``
-    (angular velocity, world), ``wheel_normal_force (F, B, 4)`` (ground normal force on
+    (angular velocity, world), ``wheel_normal_force (F, B, W)`` (ground normal force on
     each wheel's rim points at the frame's last step, N; a wheel is in contact where it is
     > 0) and, when recorded, ``points (F, B, n_points, 3)``. Frames of a diverged vehicle
     after its divergence are NaN.
@@ -29,12 +29,13 @@ class Records:
     def start(cls, sim, points: bool) -> "Records":
         rec = cls(dt_frame=sim.steps_per_frame * sim.dt, t0=sim.time)
         st = sim.body_state()
-        R = st["R"][:, 4]
+        W = sim.batch.n_wheels                   # the body's group
+        R = st["R"][:, W]
         axis = np.einsum("bij,bwj->bwi", R, sim.batch.axle_axis)
-        spin = np.einsum("bwi,bwi->bw", st["omega"][:, :4], axis)
-        rec.parts = {"body_com": [st["x"][None, :, 4]], "body_vel": [st["v"][None, :, 4]],
+        spin = np.einsum("bwi,bwi->bw", st["omega"][:, :W], axis)
+        rec.parts = {"body_com": [st["x"][None, :, W]], "body_vel": [st["v"][None, :, W]],
                      "wheel_spin": [spin[None]], "body_R": [R[None]],
-                     "body_omega": [st["omega"][None, :, 4]],
+                     "body_omega": [st["omega"][None, :, W]],
                      "wheel_normal_force": [st["wheel_normal_force"][None]]}
         if points:
             rec.parts["points"] = [sim.points()[None]]

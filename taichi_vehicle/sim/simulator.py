@@ -26,7 +26,7 @@ from ..memory import check_batch_memory
 from .record import Records
 from ..config.scene import Scene, SceneError
 from ..config.schema import MAX_KNOTS
-from .kernel import RECORD_COLUMNS, RECORDS, FrameBuffers, KernelSpec, StepKernel
+from .kernel import FrameBuffers, KernelSpec, StepKernel, n_record_columns, record_columns
 from .spoke_fields import SpokeFields
 from .terrain_field import TerrainField
 
@@ -121,8 +121,9 @@ class Simulator:
         self.steps_per_frame = scene.steps_per_frame
         self.step_count = 0
         self._theta = traits["spoke_theta"]
+        self.n_wheels = self.batch.n_wheels
         self.spec = KernelSpec(
-            n_rim=self.n_rim, fast=fast, split_rotation=traits["split_rotation"],
+            n_wheels=self.n_wheels, n_rim=self.n_rim, fast=fast, split_rotation=traits["split_rotation"],
             implicit_spokes=traits["implicit_spokes"], implicit_friction=traits["implicit_friction"],
             # (one vehicle per thread predicts the branch well: there it is faster, 0.10
             # against 0.13 s for the plain-ground scene). Not for heightmaps: their H is cheap
@@ -136,7 +137,7 @@ class Simulator:
         # process (sim/pool.py); a heightmap ground's terrains are its own (terrain_field.py)
         kind = (str(fp), lanes.L, self.spec, g.__name__, self.batch.schedule_t.shape[2],
                 self.batch.ground_params.shape[1], self.batch.n_points, self._theta)
-        self.pool = pool_for(kind, lanes.n_packs, lambda cap: self._make_pool(g, lanes.at(0, cap)),
+        self.pool = pool_for(kind, lanes.n_packs, lanes.L, lambda cap: self._make_pool(g, lanes.at(0, cap)),
                              shared=not heightmap)
         lease = self.pool.lease(lanes.n_packs)
         weakref.finalize(self, self.pool.release, lease)
@@ -158,8 +159,9 @@ class Simulator:
         self._rate = None          # measured vehicle-steps per second of the last launches
         # loop iterations of StepKernel.advance per substep and per frame (exit tests included, no
         # loop unrolled), for the Vulkan launch limit; None: no limit
-        self._step_loops = 1 + 5 + 5 + 4 * (self.n_rim + 1) + 4
-        self._frame_loops = 12
+        W = self.n_wheels
+        self._step_loops = 1 + (W + 1) + (W + 1) + W * (self.n_rim + 1) + W
+        self._frame_loops = 2 * W + 4
         vulkan = ti.lang.impl.current_cfg().arch == ti.vulkan
         self._max_steps = ((_VULKAN_LOOP_BUDGET - self._frame_loops) // self._step_loops
                            if vulkan else None)
@@ -176,10 +178,10 @@ class Simulator:
                             if self.spec.implicit_spokes else None)}
         # a ground calling heightmap(x, y): the batch's terrains in fields (private pools only)
         terrain = TerrainField(b.terrain, b.terrain_index, fp, lanes) if self.spec.heightmap else None
-        bytes_per_frame = lanes.capacity * lanes.L * RECORD_COLUMNS * np.dtype(np.float64).itemsize
+        bytes_per_frame = lanes.capacity * lanes.L * n_record_columns(self.n_wheels) * np.dtype(np.float64).itemsize
         frames = int(max(1, min(4096, _RECORD_BYTES // bytes_per_frame)))
         kernel = StepKernel(self.spec, g, lanes, fp, parts["model"], parts["state"], parts["control"],
-                            FrameBuffers(lanes, fp, frames), parts["spokes"], terrain)
+                            FrameBuffers(lanes, fp, frames, self.n_wheels), parts["spokes"], terrain)
         return Pool(lanes, parts, kernel, frames, terrain)
 
     # ------------------------------------------------------------------ host API
@@ -253,8 +255,8 @@ class Simulator:
     def advance(self, n_frames: int, substeps: int | None = None) -> dict:
         """Run ``n_frames`` frames of ``substeps`` steps (default: the scene's frame
         interval); return the frames' records as arrays batch axis second:
-        ``body_com (F, B, 3)``, ``body_vel (F, B, 3)``, ``wheel_spin (F, B, 4)``,
-        ``body_R (F, B, 3, 3)``, ``body_omega (F, B, 3)``, ``wheel_normal_force (F, B, 4)``.
+        ``body_com (F, B, 3)``, ``body_vel (F, B, 3)``, ``wheel_spin (F, B, W)``,
+        ``body_R (F, B, 3, 3)``, ``body_omega (F, B, 3)``, ``wheel_normal_force (F, B, W)``.
 
         Launches last about ``launch_seconds`` each (from the measured rate), so Ctrl-C
         acts soon: a frame longer than that is split over several launches. How frames
@@ -262,7 +264,8 @@ class Simulator:
         substeps = self.steps_per_frame if substeps is None else int(substeps)
         if n_frames < 0 or substeps < 1:
             raise ValueError(f"advance: n_frames = {n_frames} must be >= 0 and substeps = {substeps} >= 1")
-        out = {key: [] for key in RECORDS}
+        widths = record_columns(self.n_wheels)
+        out = {key: [] for key in widths}
         done = 0
         while done < n_frames:
             k = min(self.frames_per_launch(substeps), n_frames - done)
@@ -277,7 +280,7 @@ class Simulator:
             done += k
         B = self.n_vehicles
         return {key: (np.concatenate(v) if v else
-                      np.zeros((0, B, 3, 3) if key == "body_R" else (0, B, RECORDS[key])))
+                      np.zeros((0, B, 3, 3) if key == "body_R" else (0, B, widths[key])))
                 for key, v in out.items()}
 
     def step(self, n_steps: int = 1) -> None:
@@ -302,7 +305,7 @@ class Simulator:
         n_frames = self.scene.n_frames if n_frames is None else _count(n_frames, "run: n_frames")
         if records is None:
             check_records_memory(n_frames + 1, self.n_vehicles, self.batch.n_points if points else 0,
-                                 f"{self.scene.source}: ")
+                                 f"{self.scene.source}: ", self.n_wheels)
         rec = records if records is not None else Records.start(self, points)
         chunk = 1 if points else (chunk_frames or self.max_chunk)
         done = 0
@@ -331,14 +334,15 @@ class Simulator:
         """Load new per-vehicle values (same B, same compiled kernel) and reset the state.
 
         ``scene`` may change any value except those fixed at compile time: the ground
-        expression, ``vehicle.rim_points`` and ``run.precision``. Used by sweeps to run
+        expression, ``vehicle.rim_points``, ``run.precision``, the scheme and the vehicle's
+        topology (its wheel count; another vehicle file of as many wheels is fine). Used by sweeps to run
         chunk after chunk without recompiling."""
         scene = scene or self.scene
         if (scene["ground.H"] != self.scene["ground.H"] or scene["vehicle.rim_points"] != self.n_rim
                 or scene["run.precision"] != self.scene["run.precision"]
-                or scene["run.integrator"] != self.integrator):
-            raise SceneError("reload: ground.H, vehicle.rim_points, run.precision and run.integrator "
-                             "cannot change")
+                or scene["run.integrator"] != self.integrator or scene.n_wheels != self.n_wheels):
+            raise SceneError("reload: ground.H, vehicle.rim_points, run.precision, run.integrator and the "
+                             "vehicle's wheel count cannot change")
         check_dt_resolves(float(scene["run.dt"]), self.dtype, scene.source)
         batch = build_batch(scene, self.n_vehicles, per_vehicle)
         check_positions_resolve(batch.x, float(scene["run.dt"]), self.dtype, scene.source, far_keys(scene))

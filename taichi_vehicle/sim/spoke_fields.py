@@ -3,12 +3,12 @@ the constant matrices of :func:`taichi_vehicle.model.spoke_matrices.coupled_matr
 (in lanes) and a per-step scratch of each wheel's explicit forces.
 
 Fields:
-  A_inv, P, G, Q: (B, 4, 36) per wheel, row-major 6x6, for the current dt and the scheme's theta
+  A_inv, P, G, Q: (B, W, 36) per wheel, row-major 6x6, for the current dt and the scheme's theta
   M_b: (B, 36) the body's mass matrix diag(m I, I_body) (body frame)
-  I_w: (B, 4, 9) each wheel's body-frame inertia tensor (its axle-frame one: spin-invariant)
-  aux: (B, 4, 24) scratch within a step: a wheel's explicit force, torque (world), y = A^-1 h f
+  I_w: (B, W, 9) each wheel's body-frame inertia tensor (its axle-frame one: spin-invariant)
+  aux: (B, W, 24) scratch within a step: a wheel's explicit force, torque (world), y = A^-1 h f
     its rotated orientation, its ground normal force and the cos and sin of its steering angle
-  contact: (B, 4, 7) scratch within a step (implicit friction): a wheel's sums over its rim
+  contact: (B, W, 7) scratch within a step (implicit friction): a wheel's sums over its rim
     points in contact of fn n and fn r (passes/solve_friction.py) and its brake's axle torque
 """
 
@@ -24,22 +24,22 @@ class SpokeFields(Bound):
     def __init__(self, batch, dt: float, dtype, lanes: Lanes, theta: float = 1.0, load: bool = True):
         self.lanes = lanes
         self.theta = float(theta)
-        F = lanes.field
-        self.A_inv, self.P, self.G, self.Q = (F(dtype, (4, 36)) for _ in range(4))
+        F, W = lanes.field, batch.n_wheels
+        self.A_inv, self.P, self.G, self.Q = (F(dtype, (W, 36)) for _ in range(4))
         self.M_b = F(dtype, (36,))
-        self.I_w = F(dtype, (4, 9))
-        self.aux = F(dtype, (4, 24))
-        self.contact = F(dtype, (4, 7))
+        self.I_w = F(dtype, (W, 9))
+        self.aux = F(dtype, (W, 24))
+        self.contact = F(dtype, (W, 7))
         if load:
             self.load(batch, dt)
 
     def pairs(self, batch, dt: float) -> list:
         m = coupled_matrices(batch, dt, self.theta)
-        B = batch.n_vehicles
-        return [(self.A_inv, m["A_inv"].reshape(B, 4, 36)), (self.P, m["P"].reshape(B, 4, 36)),
-                (self.G, m["G"].reshape(B, 4, 36)), (self.Q, m["Q"].reshape(B, 4, 36)),
+        B, W = batch.n_vehicles, batch.n_wheels
+        return [(self.A_inv, m["A_inv"].reshape(B, W, 36)), (self.P, m["P"].reshape(B, W, 36)),
+                (self.G, m["G"].reshape(B, W, 36)), (self.Q, m["Q"].reshape(B, W, 36)),
                 (self.M_b, m["M_b"].reshape(B, 36)),
-                (self.I_w, np.asarray(batch.group_inertia)[:, :4].reshape(B, 4, 9))]
+                (self.I_w, np.asarray(batch.group_inertia)[:, :W].reshape(B, W, 9))]
 
     def load(self, batch, dt: float) -> None:
         self.lanes.put_many(self.pairs(batch, dt))

@@ -8,7 +8,6 @@ spokes' stage 4 is :mod:`taichi_vehicle.sim.coupled`.
 
 import taichi as ti
 
-from ..model.build import BODY
 from .lanes import (bc, cross, dot, fast_cos, fast_sin, load_rows, matTvec, matvec, row, select_rows,
                     store_rows, vec3, zero3)
 from .passes.apply_brake import brake_torque, stopping_torque
@@ -169,7 +168,7 @@ class Stages:
             Tw += tf
         if (limit > 0.0).any():
             aw = matTvec(Rw, axis)                    # the axle in the wheel's frame
-            k_inv = dot(aw, matvec(inv_Iw, aw)) + dot(axb, matvec(load_rows(m.inv_inertia, (pk, BODY), 9), axb))
+            k_inv = dot(aw, matvec(inv_Iw, aw)) + dot(axb, matvec(load_rows(m.inv_inertia, (pk, self.body), 9), axb))
             dw_other = dot(axis, matvec(Rw, matvec(inv_Iw, matTvec(Rw, Tw)))) * dt
             brk = brake_torque(stopping_torque(w_rel, dw_other, 1.0 / k_inv, dt), tau, limit)
             tau += brk
@@ -220,10 +219,10 @@ class Stages:
         turned with the steering) at orientation ``Rb``: the :class:`Push` on the body
         (``zero``: zeros in the lanes' type)."""
         m = d.m
-        Fb = vec3(zero, zero, -m.gravity[pk] / m.inv_mass[pk, BODY])
+        Fb = vec3(zero, zero, -m.gravity[pk] / m.inv_mass[pk, self.body])
         Tb = zero3(zero)
         deepest = zero
-        for w in range(4):
+        for w in range(self.n_wheels):
             ax = self._axle_geometry(d, pk, w, steer)
             for side in ti.static(range(2)):
                 a = matvec(Rb, ax.a0 if ti.static(side == 0) else ax.a1)
@@ -240,7 +239,7 @@ class Stages:
         integration; the push on the body with its spokes' and motor's part added, and
         ``ok`` false in lanes whose wheel ran away (or is NaN)."""
         Fb, Tb, deepest = push.F, push.T, push.deepest
-        for w in range(4):
+        for w in range(self.n_wheels):
             wf = self._wheel_forces(d, pk, q, w, dt, xb, vb, wb, Rb, steer, throttle, brake)
             v2 = self._integrate_wheel(d, pk, w, dt, wf.F, wf.T, wf.R, alive, wf.fn)
             deepest = ti.max(deepest, wf.deepest)
@@ -255,8 +254,8 @@ class Stages:
         ``Rb`` (rotated by stage 2; split rotation: the second half, with the new angular
         velocity)."""
         m = d.m
-        inv_I = load_rows(m.inv_inertia, (pk, BODY), 9)
-        xn, vn, ln = integrate_group(xb, vb, Lb, push.F, push.T, m.inv_mass[pk, BODY], dt)
+        inv_I = load_rows(m.inv_inertia, (pk, self.body), 9)
+        xn, vn, ln = integrate_group(xb, vb, Lb, push.F, push.T, m.inv_mass[pk, self.body], dt)
         Rn = Rb
         if ti.static(self._split_rotation):
             Rn = rotate_group(Rb, angular_velocity(Rb, inv_I, ln), 0.5 * dt, ti.static(self.fast))

@@ -86,7 +86,8 @@ def run_chunk(cache: SimCache, scene: Scene, n: int, batch: int, per_vehicle: di
     n_frames = scene.n_frames
     cx = None if cross_x is None else np.concatenate(
         [np.asarray(cross_x, float), np.full(batch - n, np.nan)])
-    red = Reducer(st["x"][:, 4], st["v"][:, 4], cx, sim.steps_per_frame * sim.dt)
+    g = sim.batch.body                      # the body group
+    red = Reducer(st["x"][:, g], st["v"][:, g], cx, sim.steps_per_frame * sim.dt)
     t = time.perf_counter()
     done = 0
     while done < n_frames:

@@ -48,9 +48,10 @@ class Group:
 
 
 def compile_key(scene: Scene) -> tuple:
-    """What a compiled Simulator is fixed to (see ``Simulator.reload``)."""
+    """What a compiled Simulator is fixed to (see ``Simulator.reload``): vehicles of another
+    topology (wheel count) run as another batch."""
     return (scene["ground.H"], tuple(scene.values["ground"]["params"]), scene["vehicle.rim_points"],
-            scene["run.precision"])
+            scene["run.precision"], scene["run.integrator"], scene.n_wheels)
 
 
 @dataclass
@@ -119,8 +120,8 @@ class Plan:
                 continue
             if info.base not in out:
                 d = np.asarray(sc[info.base], dtype=float)
-                if d.ndim == 0:             # a scalar torque applies to all 4 wheels
-                    d = np.full(4, float(d))
+                if d.ndim == 0:             # a scalar torque applies to every wheel
+                    d = np.full(sc.n_wheels, float(d))
                 out[info.base] = np.broadcast_to(d, (n,) + d.shape).copy()
             out[info.base][:, info.component] = col
         return out

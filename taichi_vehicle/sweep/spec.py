@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import SweepError, suggest
 
-from ..config.scene import SCHEMA, Key, Scene, SceneError, set_dotted, check_value, validate
+from ..config.scene import SCHEMA, Key, Scene, SceneError, set_dotted, check_value, key_spec, validate
 
 
 
@@ -64,7 +64,7 @@ class KeyInfo:
 def valid_keys(scene: Scene) -> list[str]:
     keys = [f"{s}.{k}" for s, sec in SCHEMA.items() for k in sec]
     keys += [f"ground.params.{p}" for p in scene.values["ground"]["params"]]
-    keys += [k for k in scene.per_vehicle_keys() if k.startswith("ground.terrain_params.")]
+    keys += [k for k in scene.per_vehicle_keys() if k.startswith(("ground.terrain_params.", "vehicle.wheel."))]
     return keys
 
 
@@ -87,14 +87,11 @@ def resolve_key(scene: Scene, name: str, where: str = "--vary") -> KeyInfo:
     if text in _REFUSED:
         raise SweepError(f"{where} {name}: cannot be varied ({_REFUSED[text]})")
     sec, _, key = text.partition(".")
-    if key.startswith(("params.", "terrain_params.")):
-        spec, per_vehicle = Key("float", 0.0), True
-    else:
-        spec = SCHEMA[sec][key]
-        per_vehicle = spec.per_vehicle
+    spec = key_spec(text)
+    per_vehicle = key.startswith(("params.", "terrain_params.", "wheel.")) or spec.per_vehicle
     current = scene[text]
     if component is not None:
-        size = {"vec3": 3, "torque": 4}.get(spec.kind, 3 if isinstance(current, tuple) else 0)
+        size = {"vec3": 3, "torque": scene.n_wheels}.get(spec.kind, 3 if isinstance(current, tuple) else 0)
         if size == 0:
             raise SweepError(f"{where} {name}: {text} is a single value, it has no components")
         if component >= size:
@@ -106,7 +103,7 @@ def resolve_key(scene: Scene, name: str, where: str = "--vary") -> KeyInfo:
         raise SweepError(f"{where} {name}: {text} is a vector in this scene; vary one component, "
                          f"e.g. {text}[0] or {text}.x")
     if spec.kind == "torque" and isinstance(current, tuple):
-        raise SweepError(f"{where} {name}: {text} is a list of 4 torques in this scene; vary one "
+        raise SweepError(f"{where} {name}: {text} is a list of torques (one a wheel) in this scene; vary one "
                          f"component, e.g. {text}[0], or set it to a number first with --set")
     numeric = spec.kind in ("float", "int", "spin", "torque", "schedule")   # a schedule: a constant command
     return KeyInfo(text, text, None, spec, per_vehicle, numeric)

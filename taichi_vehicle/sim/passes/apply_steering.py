@@ -21,10 +21,12 @@ def wheel_angle(delta, y, wheelbase, ackermann, steered):
     """Angle of a wheel at lateral offset ``y`` (body frame, + left) for the steering angle
     ``delta`` (+ left): ``delta`` itself, or with Ackermann geometry the angle whose axle
     line passes through the turn centre on the rear axle line,
-    tan(angle) = wheelbase tan(delta) / (wheelbase - y tan(delta)); 0 if not steered."""
+    tan(angle) = wheelbase tan(delta) / (wheelbase - y tan(delta)); times the wheel's steer
+    gain ``steered`` (1: the front wheels of the paper's car; negative: rear steer); 0 where
+    the gain is 0."""
     td = ti.tan(delta)
     ack = ti.atan2(wheelbase * td, wheelbase - y * td)
-    return ti.select(steered > 0.5, ti.select(ackermann > 0.5, ack, delta), 0.0)
+    return ti.select(steered != 0.0, steered * ti.select(ackermann > 0.5, ack, delta), 0.0)
 
 
 @ti.func

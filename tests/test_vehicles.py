@@ -1,0 +1,170 @@
+"""Vehicles from vehicle files (config/vehicle.py): the file format's checks, the topology
+(wheel count) carried through builder, kernel, records and the NumPy reference, and
+manoeuvres with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import taichi_vehicle as tv
+from taichi_vehicle.errors import SceneError
+from taichi_vehicle.model.build import build_batch
+from taichi_vehicle.reference import NumpyReference
+
+from conftest import scene
+from helpers import circle_fit
+
+BUS = """
+name = "bus"
+description = "two axles, small front wheels, big driven rear wheels"
+[body]
+mass = 2.0
+[[wheel]]
+position = [2.0, -1.1, 0.0]
+radius = 0.5
+steer = 1.0
+[[wheel]]
+position = [2.0, 1.1, 0.0]
+radius = 0.5
+steer = 1.0
+[[wheel]]
+position = [-2.0, -1.1, 0.2]
+radius = 0.7
+half_axle = 0.3
+mass = 0.2
+driven = 1.0
+[[wheel]]
+position = [-2.0, 1.1, 0.2]
+radius = 0.7
+half_axle = 0.3
+mass = 0.2
+driven = 1.0
+"""
+
+
+def _write(tmp_path, text, name="v.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+# ---------------------------------------------------------------- the file format
+@pytest.mark.parametrize("text, msg", [
+    ("[[wheel]]\nposition = [0, 0, 0]\nradious = 1.0\n", "unknown key 'radious' (did you mean 'radius'?)"),
+    ("[[wheel]]\nradius = 1.0\n", "wheel 0: position = [x, y, z]"),
+    ("[[wheel]]\nposition = [0, 0, 0]\nsteer = 2.0\n", "wheel 0: steer"),
+    ("[[wheel]]\nposition = [0, 0, 0]\nmass = -1\n", "wheel 0: mass"),
+    ("name = 'x'\n", "at least one [[wheel]]"),
+    ("wheels = 3\n[[wheel]]\nposition = [0, 0, 0]\n", "unknown key 'wheels' (did you mean 'wheel'?)"),
+    ("[body]\nmas = 1.0\n[[wheel]]\nposition = [0, 0, 0]\n", "[body]: unknown key 'mas'"),
+])
+def test_bad_vehicle_files_are_refused_naming_the_file_wheel_and_key(tmp_path, text, msg):
+    p = _write(tmp_path, text)
+    with pytest.raises(SceneError) as err:
+        tv.load_scene("plain_ground", {"vehicle.file": str(p)})
+    assert msg in str(err.value) and "v.toml" in str(err.value)
+
+
+def test_a_misspelt_bundled_vehicle_gets_a_suggestion():
+    with pytest.raises(SceneError, match="did you mean 'truck6'"):
+        tv.load_scene("plain_ground", {"vehicle.file": "truk6"})
+
+
+def test_the_car_only_layout_keys_are_refused_beside_a_file():
+    with pytest.raises(SceneError, match="vehicle.half_length describes the paper's car"):
+        tv.load_scene("plain_ground", {"vehicle.file": "trike", "vehicle.half_length": 2.0})
+    with pytest.raises(SceneError, match="3 torques for a vehicle of 6 wheels"):
+        tv.load_scene("plain_ground", {"vehicle.file": "truck6", "control.wheel_torque": [1.0, 2.0, 3.0]})
+
+
+def test_a_vehicle_file_relative_to_its_scene(tmp_path):
+    _write(tmp_path, BUS, "bus.toml")
+    sc = _write(tmp_path, '[vehicle]\nfile = "bus.toml"\n', "s.toml")
+    s = tv.load_scene(str(sc))
+    assert s.n_wheels == 4 and s.vehicle.name == "bus" and s["vehicle.body_mass"] == 2.0
+    assert s["vehicle.wheel.2.radius"] == 0.7 and s["vehicle.wheel.0.half_axle"] == s["vehicle.half_axle"]
+
+
+# ---------------------------------------------------------------- builder: masses, inertia, topology
+def test_the_builder_places_a_bus_from_its_file(tmp_path):
+    sc = tv.load_scene("plain_ground", {"vehicle.file": str(_write(tmp_path, BUS, "bus.toml"))})
+    b = build_batch(sc, 2, {"vehicle.wheel.3.radius": np.array([0.7, 0.8])})
+    assert b.n_wheels == 4 and b.body == 4 and b.n_points == 4 * (sc["vehicle.rim_points"] + 2)
+    np.testing.assert_allclose(b.group_mass[0], [0.1, 0.1, 0.2, 0.2, 2.0])
+    # rim points on a circle of the wheel's radius about its centre; the rim's inertia m r^2 about its axle
+    r = np.linalg.norm(b.rim_offset, axis=-1)
+    np.testing.assert_allclose(r[0], np.array([0.5, 0.5, 0.7, 0.7])[:, None] * np.ones(r.shape[2]))
+    np.testing.assert_allclose(r[1, 3], 0.8)
+    np.testing.assert_allclose(b.group_inertia[0, 2, 1, 1], 0.2 * 0.7**2)
+    # the body: 2.0 kg in the 8 axle points, its centre of mass their mean
+    ends = b.axle_offset[0]
+    assert np.allclose(ends.mean(axis=0), 0.0) and np.allclose(b.axle_mass[0], 0.25)
+    I = 0.25 * sum(np.dot(e, e) * np.eye(3) - np.outer(e, e) for e in ends)
+    np.testing.assert_allclose(b.group_inertia[0, 4], I)
+    assert np.allclose(b.wheel_steered[0], [1, 1, 0, 0]) and np.allclose(b.wheel_driven[0], [0, 0, 1, 1])
+    assert b.wheelbase[0] == pytest.approx(4.0)             # steered axle to the fixed one
+
+
+def test_car4_as_a_file_is_the_car_bit_for_bit(f64):
+    keys = scene("cosine_wave", run__duration=0.1)
+    file = scene("cosine_wave", run__duration=0.1, vehicle__file="car4")
+    a, b = tv.Simulator(keys, n_vehicles=3), tv.Simulator(file, n_vehicles=3)
+    ra, rb = a.advance(3), b.advance(3)
+    for k in ra:
+        np.testing.assert_array_equal(ra[k], rb[k], err_msg=k)
+
+
+# ---------------------------------------------------------------- kernel against the NumPy reference
+@pytest.mark.parametrize("vehicle, spin, mu", [("trike", 10.0, 0.0), ("truck6", 6.0, 0.5)])
+def test_the_kernel_matches_the_numpy_reference_on_other_vehicles(f64, vehicle, spin, mu):
+    """To round-off while no contact sticks (test_reference.py says why; the trike's contacts
+    stick within 20 steps in this valley with friction, so it runs frictionless)."""
+    sc = scene("cosine_wave", vehicle__file=vehicle, initial__wheel_spin=spin, ground__friction=mu,
+               run__duration=0.2)
+    pv = {"control.wheel_torque": np.array([0.0, 0.4, 0.8])}
+    sim = tv.Simulator(sc, n_vehicles=3, per_vehicle=pv)
+    ref = NumpyReference(sc, build_batch(sc, 3, pv), stick_speed=0.1)
+    for _ in range(4):
+        sim.step(500)
+        ref.step(500)
+    assert (ref.first_stick_step < 0).all()
+    st = sim.body_state()
+    for k in ("x", "v", "L"):
+        scale = np.abs(ref.body_state()[k]).max()
+        assert np.abs(st[k] - ref.body_state()[k]).max() <= 1e-9 * scale, k
+    assert st["x"].shape == (3, sc.n_wheels + 1, 3)
+
+
+def test_vehicle_i_of_a_truck_batch_is_the_truck_alone(f64):
+    sc = scene("truck_braking", run__duration=0.2)
+    pv = {"vehicle.wheel.2.radius": np.array([0.5, 0.55, 0.45]), "vehicle.body_mass": np.array([3.0, 2.0, 4.0])}
+    batch = tv.Simulator(sc, n_vehicles=3, per_vehicle=pv).run().as_arrays()
+    alone = tv.Simulator(sc, n_vehicles=1, per_vehicle={k: v[1:2] for k, v in pv.items()}).run().as_arrays()
+    for k in ("body_com", "wheel_spin", "wheel_normal_force"):
+        np.testing.assert_array_equal(batch[k][:, 1:2], alone[k], err_msg=k)
+    assert batch["wheel_spin"].shape[-1] == 6
+
+
+# ---------------------------------------------------------------- manoeuvres
+def test_truck_braking_distance_is_v2_over_2_mu_g(f64):
+    sc = scene("truck_braking")
+    a = tv.Simulator(sc, n_vehicles=1).run().as_arrays()
+    t, x, vx = a["t"], a["body_com"][:, 0, 0], a["body_vel"][:, 0, 0]
+    i = int(np.searchsorted(t, 2.0))
+    assert vx[i] > 1.0
+    j = i + int(np.argmax(vx[i:] <= 0.0))
+    theory = vx[i] ** 2 / (2 * sc["ground.friction"] * sc["vehicle.gravity"])
+    assert x[j] - x[i] == pytest.approx(theory, rel=0.10)
+    assert np.abs(a["wheel_spin"][j:, 0]).max() < 1.0        # all six wheels locked
+
+
+def test_trike_circle_radius_is_wheelbase_over_tan_delta(f64):
+    sc = scene("trike_circle")
+    a = tv.Simulator(sc, n_vehicles=1).run().as_arrays()
+    kp = build_batch(sc, 1).kingpin[0]                      # wheel centres from the body's COM
+    rear = a["body_com"][:, 0] + np.einsum("fij,j->fi", a["body_R"][:, 0], kp[1:].mean(axis=0))
+    _, r = circle_fit(rear[a["t"] > 2.0, :2])
+    theory = 3.0 / np.tan(np.radians(sc["vehicle.max_steer_angle"]))
+    assert r == pytest.approx(theory, rel=0.05)
+    assert a["body_omega"][-1, 0, 2] > 0
