@@ -177,6 +177,33 @@ def test_vehicle_of_a_batch_equals_the_vehicle_alone(f32):
     alone.close()
 
 
+def test_envs_of_one_kind_share_the_compiled_simulator_and_keep_their_rollouts(f32):
+    """A training and an evaluation env (other sizes) share one compiled kernel
+    (sim/pool.py); stepped in turn, each gives the rollout it gives alone."""
+    kw = dict(task="CrossCrest", max_episode_steps=4)
+    train, evaluation = VehicleVectorEnv(num_envs=3, **kw), VehicleVectorEnv(num_envs=2, **kw)
+    assert train.sim.kernel is evaluation.sim.kernel
+    acts = actions(3, 6, seed=3)
+    got = [train.reset(seed=5)[0]]
+    evaluation.reset(seed=9)
+    for a in acts:
+        got.append(train.step(a)[0])
+        evaluation.step(a[:2])
+    train.close()
+    alone = VehicleVectorEnv(num_envs=3, **kw)
+    ref = [alone.reset(seed=5)[0]] + [alone.step(a)[0] for a in acts]
+    for x, y in zip(got, ref):
+        assert np.array_equal(x, y)
+    evaluation.close()
+    alone.close()
+
+
+def test_an_env_refuses_a_vehicle_it_cannot_observe(f32):
+    with pytest.raises(ValueError, match="paper's four-wheeled car"):
+        env = VehicleVectorEnv(num_envs=1, task="CrossCrest", scene_overrides={"vehicle.file": "trike"})
+        env.reset(seed=0)
+
+
 # ------------------------------------------------------------------ actions, options
 def test_bad_actions_raise_and_out_of_range_is_clipped(next_env):
     env = next_env
