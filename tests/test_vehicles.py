@@ -58,6 +58,9 @@ def _write(tmp_path, text, name="v.toml"):
     ("name = 'x'\n", "at least one [[wheel]]"),
     ("wheels = 3\n[[wheel]]\nposition = [0, 0, 0]\n", "unknown key 'wheels' (did you mean 'wheel'?)"),
     ("[body]\nmas = 1.0\n[[wheel]]\nposition = [0, 0, 0]\n", "[body]: unknown key 'mas'"),
+    ("[body]\nbox = [1, 1, 1]\ninertia = [1, 1, 1]\n[[wheel]]\nposition = [0, 0, 0]\n", "box or inertia, not both"),
+    ("[body]\ninertia = [1, 1, 3]\n[[wheel]]\nposition = [0, 0, 0]\n", "not the moments of a body"),
+    ("[body]\nbox = [1, 2, 0]\n[[wheel]]\nposition = [0, 0, 0]\n", "every value must be > 0"),
 ])
 def test_bad_vehicle_files_are_refused_naming_the_file_wheel_and_key(tmp_path, text, msg):
     p = _write(tmp_path, text)
@@ -104,6 +107,20 @@ def test_the_builder_places_a_bus_from_its_file(tmp_path):
     np.testing.assert_allclose(b.group_inertia[0, 4], I)
     assert np.allclose(b.wheel_steered[0], [1, 1, 0, 0]) and np.allclose(b.wheel_driven[0], [0, 0, 1, 1])
     assert b.wheelbase[0] == pytest.approx(4.0)             # steered axle to the fixed one
+
+
+def test_a_body_of_given_centre_and_box_and_per_vehicle_wheel_positions(tmp_path):
+    text = BUS.replace("mass = 2.0", "mass = 2.0\ncom = [0.1, 0.0, 0.3]\nbox = [4.0, 2.0, 1.0]")
+    sc = tv.load_scene("plain_ground", {"vehicle.file": str(_write(tmp_path, text, "bus.toml"))})
+    pos = np.array([[-2.0, -1.1, 0.2], [-2.5, -1.1, 0.1]])
+    b = build_batch(sc, 2, {"vehicle.wheel.2.position": pos, "vehicle.body_mass": np.array([2.0, 4.0])})
+    for i, m in enumerate((2.0, 4.0)):              # a uniform box of 4 x 2 x 1 m about its centre
+        np.testing.assert_allclose(b.group_inertia[i, 4], m / 12 * np.diag([2**2 + 1, 4**2 + 1, 4**2 + 2**2]))
+    np.testing.assert_allclose(b.kingpin[:, 2], pos - [0.1, 0.0, 0.3])     # wheel centres from the COM
+    np.testing.assert_allclose(b.kingpin[:, 0], [[1.9, -1.1, -0.3]] * 2)
+    from taichi_vehicle.sweep.spec import resolve_key
+    info = resolve_key(sc, "vehicle.wheel.2.position[0]")
+    assert info.per_vehicle and info.component == 0
 
 
 def test_car4_as_a_file_is_the_car_bit_for_bit(f64):

@@ -10,6 +10,12 @@ car built from the ``[vehicle]`` keys. A file::
 
     [body]
     mass = 1.0                   # optional: replaces vehicle.body_mass
+    com = [0.0, 0.0, 0.2]        # optional: its centre of mass, body frame (default: the mean of
+                                 # the axle points, where its mass sits)
+    box = [3.0, 2.0, 0.5]        # optional: its inertia that of a uniform box of these sides
+                                 # (x, y, z, m) about the centre of mass; or
+    # inertia = [0.4, 1.0, 1.2]  # its principal moments about x, y, z, kg m^2 (default:
+                                 # from the axle points' masses)
 
     [[wheel]]                    # one table a wheel, in the order of the records' wheel axis
     name = "front"
@@ -23,10 +29,12 @@ car built from the ``[vehicle]`` keys. A file::
                                  # negative: opposite, as a rear-steered wheel)
 
 Topology (the number of wheels) is one per batch and part of the compile key; every number
-of a wheel is per vehicle: ``vehicle.wheel.<i>.<key>`` (``radius``, ``half_axle``, ``mass``,
-``driven``, ``braked``, ``steer``; i from 0) varies in sweeps and ``per_vehicle`` like any other
-per-vehicle key. The body's mass sits in its 2W axle points, as the paper's car's (its
-inertia follows from them). Steering turns a wheel about the body's z axis through its centre.
+of a wheel is per vehicle: ``vehicle.wheel.<i>.<key>`` (``position``, ``radius``,
+``half_axle``, ``mass``, ``driven``, ``braked``, ``steer``; i from 0) varies in sweeps and
+``per_vehicle`` like any other per-vehicle key. The body's mass sits in its 2W axle points, as
+the paper's car's, and its inertia follows from them unless ``box`` or ``inertia`` is given
+(a box's inertia scales with the per-vehicle body mass; given moments do not). Steering turns
+a wheel about the body's z axis through its centre.
 """
 
 from __future__ import annotations
@@ -51,9 +59,10 @@ WHEEL_KEYS = {
 }
 #: a wheel's per-vehicle keys, ``vehicle.wheel.<i>.<key>``, and the [vehicle] key each
 #: defaults to (None: the file's value or WHEEL_KEYS' default)
-WHEEL_VALUES = {"radius": "wheel_radius", "half_axle": "half_axle", "mass": "wheel_mass",
+WHEEL_VALUES = {"position": None, "radius": "wheel_radius", "half_axle": "half_axle", "mass": "wheel_mass",
                 "driven": None, "braked": None, "steer": None}
-BODY_KEYS = {"name": Key("str", "body"), "mass": Key("float", None, **POS)}
+BODY_KEYS = {"name": Key("str", "body"), "mass": Key("float", None, **POS), "com": Key("vec3", None),
+             "box": Key("vec3", None), "inertia": Key("vec3", None)}
 TOP_KEYS = ("name", "description", "wheelbase", "body", "wheel")
 #: the [vehicle] keys that describe the paper's car's layout: meaningless with a file
 CAR_ONLY = ("half_length", "half_width", "driven")
@@ -71,6 +80,9 @@ class VehicleSpec:
     wheels: tuple
     body_mass: float | None
     wheelbase: float | None
+    body_com: tuple | None = None
+    body_box: tuple | None = None
+    body_inertia: tuple | None = None
 
     @property
     def n_wheels(self) -> int:
@@ -133,6 +145,16 @@ def load_vehicle(path: Path) -> VehicleSpec:
             raise SceneError(f"{where}: position = [x, y, z] (body frame, m) is required")
         wheels.append(wheel)
     body = _table(raw.get("body", {}), BODY_KEYS, f"{src}: [body]")
+    if body["box"] is not None and body["inertia"] is not None:
+        raise SceneError(f"{src}: [body]: give box or inertia, not both")
+    for k in ("box", "inertia"):
+        if body[k] is not None and min(body[k]) <= 0.0:
+            raise SceneError(f"{src}: [body]: {k} = {list(body[k])}: every value must be > 0")
+    if body["inertia"] is not None:
+        a, b, c = body["inertia"]
+        if a + b < c or b + c < a or a + c < b:
+            raise SceneError(f"{src}: [body]: inertia = {[a, b, c]}: not the moments of a body "
+                             f"(each must be at most the sum of the other two)")
     wb = raw.get("wheelbase")
     if wb is not None:
         wb = check_value(wb, Key("float", None, **POS), f"{src}: wheelbase")
@@ -141,7 +163,8 @@ def load_vehicle(path: Path) -> VehicleSpec:
             raise SceneError(f"{src}: {k} must be a string")
     return VehicleSpec(source=src, name=str(raw.get("name", Path(path).stem)),
                        description=str(raw.get("description", "")), wheels=tuple(wheels),
-                       body_mass=body["mass"], wheelbase=wb)
+                       body_mass=body["mass"], wheelbase=wb, body_com=body["com"], body_box=body["box"],
+                       body_inertia=body["inertia"])
 
 
 def wheel_keys(spec: VehicleSpec) -> list[str]:
@@ -149,8 +172,10 @@ def wheel_keys(spec: VehicleSpec) -> list[str]:
     return [f"vehicle.wheel.{i}.{k}" for i in range(spec.n_wheels) for k in WHEEL_VALUES]
 
 
-def wheel_default(spec: VehicleSpec, vehicle: dict, i: int, key: str) -> float:
+def wheel_default(spec: VehicleSpec, vehicle: dict, i: int, key: str):
     """The value of ``vehicle.wheel.<i>.<key>`` before any per-vehicle value: the file's, else
-    the scene's [vehicle] value it defaults to."""
+    the scene's [vehicle] value it defaults to (a position: a tuple)."""
     v = spec.wheels[i][key]
+    if key == "position":
+        return tuple(float(c) for c in v)
     return float(vehicle[WHEEL_VALUES[key]] if v is None else v)

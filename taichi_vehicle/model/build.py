@@ -264,7 +264,8 @@ def control_schedules(val: dict, n: int) -> tuple[np.ndarray, np.ndarray]:
 class Layout:
     """A vehicle's wheels, per vehicle, body frame (x forward, z up): ``centre`` (B, W, 3)
     wheel centres, ``radius``, ``half_axle``, ``wheel_mass`` (B, W); ``body_mass`` (B,)
-    (spread over the 2W axle points); ``wheelbase`` (B,) of the Ackermann geometry."""
+    (spread over the 2W axle points); ``wheelbase`` (B,) of the Ackermann geometry; optionally
+    the body's centre of mass and inertia tensor (a vehicle file's ``com``, ``box``, ``inertia``)."""
 
     centre: np.ndarray
     radius: np.ndarray
@@ -272,6 +273,8 @@ class Layout:
     wheel_mass: np.ndarray
     body_mass: np.ndarray
     wheelbase: np.ndarray
+    body_com: np.ndarray | None = None       # (3,) the body's centre of mass, else its points' mean
+    body_inertia: np.ndarray | None = None   # (B, 3, 3) about it, else from its points
 
 
 def car4_layout(V, B: int) -> Layout:
@@ -291,8 +294,8 @@ def file_layout(spec, V, B: int) -> Layout:
     (``vehicle.wheel.<i>.<key>``); the Ackermann wheelbase the file's, else the distance from
     the steered wheels to the fixed ones along x (their means)."""
     W = spec.n_wheels
-    centre = np.broadcast_to(np.array([w["position"] for w in spec.wheels], dtype=float), (B, W, 3)).copy()
     each = lambda k: np.stack([V(f"vehicle.wheel.{i}.{k}") for i in range(W)], axis=1)  # noqa: E731
+    centre = each("position")                                # (B, W, 3)
     if spec.wheelbase is not None:
         wb = np.full(B, spec.wheelbase)
     else:
@@ -300,8 +303,16 @@ def file_layout(spec, V, B: int) -> Layout:
         steered = np.array([w["steer"] != 0.0 for w in spec.wheels])
         wb = np.full(B, abs(x[steered].mean() - x[~steered].mean()) if steered.any() and (~steered).any()
                      else max(np.ptp(x), 1e-3))
+    m = V("vehicle.body_mass")
+    inertia = None
+    if spec.body_box is not None:
+        a, b, c = (float(v) ** 2 for v in spec.body_box)
+        inertia = (m / 12.0)[:, None, None] * np.diag([b + c, a + c, a + b])[None]
+    elif spec.body_inertia is not None:
+        inertia = np.broadcast_to(np.diag(np.asarray(spec.body_inertia, dtype=float)), (B, 3, 3)).copy()
+    com = None if spec.body_com is None else np.asarray(spec.body_com, dtype=float)
     return Layout(centre=centre, radius=each("radius"), half_axle=each("half_axle"), wheel_mass=each("mass"),
-                  body_mass=V("vehicle.body_mass"), wheelbase=wb)
+                  body_mass=m, wheelbase=wb, body_com=com, body_inertia=inertia)
 
 
 def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict | None = None) -> Batch:
@@ -325,7 +336,8 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
     axle[:, 1::2, 1] += lay.half_axle
     rim_mass = lay.wheel_mass / n_rim
     axle_mass = np.repeat((lay.body_mass / (2 * W))[:, None], 2 * W, axis=1)
-    body_com = np.einsum("bn,bni->bi", axle_mass, axle) / axle_mass.sum(1)[:, None]
+    body_com = (np.einsum("bn,bni->bi", axle_mass, axle) / axle_mass.sum(1)[:, None] if lay.body_com is None
+                else np.broadcast_to(lay.body_com, (B, 3)).copy())
     axle_offset = axle - body_com[:, None, :]
     wheel_com_body = corner - body_com[:, None, :]           # rim points are symmetric about the centre
     # rest lengths: rim point (world = wheel centre + offset) to both axle ends, at rest
@@ -338,7 +350,7 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
     group_mass = np.concatenate([rim_mass * n_rim, axle_mass.sum(1, keepdims=True)], axis=1)
     group_inertia = np.concatenate([
         inertia(rim_offset, np.repeat(rim_mass[:, :, None], n_rim, axis=2)),
-        inertia(axle_offset, axle_mass)[:, None],
+        (inertia(axle_offset, axle_mass) if lay.body_inertia is None else lay.body_inertia)[:, None],
     ], axis=1)
 
     # Initial pose and motion in the world frame.
