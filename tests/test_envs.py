@@ -198,8 +198,31 @@ def test_envs_of_one_kind_share_the_compiled_simulator_and_keep_their_rollouts(f
     alone.close()
 
 
-def test_an_env_refuses_a_vehicle_it_cannot_observe(f32):
-    with pytest.raises(ValueError, match="paper's four-wheeled car"):
+@pytest.mark.parametrize("vehicle, W", [("trike", 3), ("truck6", 6)])
+def test_other_vehicles_drive_the_tasks_with_observations_of_their_wheels(f32, vehicle, W):
+    from gymnasium.utils.env_checker import check_env
+    car = VehicleVectorEnv(num_envs=2, task="HoldSpeed")
+    env = VehicleVectorEnv(num_envs=2, task="HoldSpeed", vehicle=vehicle, render_mode="rgb_array")
+    assert env.sim.n_wheels == W and env.single_observation_space.shape[0] == \
+        car.single_observation_space.shape[0] + 2 * (W - 4)
+    assert f"wheel_spin[{W - 1}]" in env.obs_names and f"wheel_contact[{W - 1}]" in env.obs_names
+    obs, _ = env.reset(seed=1)
+    for _ in range(5):
+        obs, rew, *_ = env.step(np.tile([[0.5, 0.0, 0.2]], (2, 1)).astype(np.float32))
+    assert np.isfinite(obs).all() and np.isfinite(rew).all()
+    assert env.render().shape == (480, 480, 3)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(VehicleEnv(task="HoldSpeed", vehicle=vehicle), skip_render_check=True)
+    msgs = [f"{w.category.__name__}: {w.message}" for w in caught
+            if not (issubclass(w.category, DeprecationWarning) and "taichi" in (w.filename or ""))]
+    assert msgs == [], msgs
+    env.close()
+    car.close()
+
+
+def test_an_env_refuses_a_vehicle_its_observation_is_not_sized_for(f32):
+    with pytest.raises(ValueError, match="describes the paper's car|VehicleVectorEnv\\(vehicle=...\\)"):
         env = VehicleVectorEnv(num_envs=1, task="CrossCrest", scene_overrides={"vehicle.file": "trike"})
         env.reset(seed=0)
 

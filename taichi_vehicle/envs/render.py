@@ -1,6 +1,6 @@
 """Top-down RGB frames of an env batch, drawn with matplotlib's Agg canvas (no pyplot, no
 global state): the ground of the first vehicle shaded by height, each drawn vehicle's body
-outline and wheels (dark: in contact, light: in the air) and its target, if the task has
+outline (through its wheel centres) and wheels (dark: in contact, light: in the air) and its target, if the task has
 one."""
 
 from __future__ import annotations
@@ -64,20 +64,22 @@ class TopDownRenderer:
             ax.imshow(np.nan_to_num(Z, nan=zlo), origin="lower", extent=(*xlim, *ylim), cmap="gist_earth",
                       vmin=zlo - pad, vmax=zhi + pad, aspect="auto", interpolation="bilinear", alpha=0.6)
         b = env.sim.batch
-        hl, hw = b.kingpin[:n, 0, 0], np.abs(b.kingpin[:n, 0, 1])
-        r = np.linalg.norm(b.rim_offset[:n, 0, 0], axis=-1)
+        kp = b.kingpin[:n, :, :2]                   # wheel centres from the body's COM, body frame
+        r = np.linalg.norm(b.rim_offset[:n, :, 0], axis=-1)        # (n, W) wheel radii
+        front = kp[:, :, 0].max(axis=1)
         spin_contact = raw["wheel_contact"][:n]
         for i in np.flatnonzero(ok):
             col = COLORS[i % len(COLORS)]
             ex, ey = R[i, :2, 0], R[i, :2, 1]          # body x and y axes, seen from above
-            corners = [pos[i, :2] + sx * hl[i] * ex + sy * hw[i] * ey
-                       for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
+            ring = np.argsort(np.arctan2(kp[i, :, 1] - kp[i, :, 1].mean(), kp[i, :, 0] - kp[i, :, 0].mean()))
+            corners = [pos[i, :2] + kp[i, w, 0] * ex + kp[i, w, 1] * ey for w in ring]
             ax.add_patch(Polygon(corners, closed=True, fill=False, edgecolor=col, linewidth=1.6))
-            ax.plot(*zip(pos[i, :2], pos[i, :2] + hl[i] * ex), color=col, linewidth=1.2)
-            for w, (sx, sy) in enumerate(((1, -1), (1, 1), (-1, -1), (-1, 1))):
-                cw = pos[i, :2] + sx * hl[i] * ex + sy * hw[i] * ey
+            ax.plot(*zip(pos[i, :2], pos[i, :2] + front[i] * ex), color=col, linewidth=1.2)
+            for w in range(kp.shape[1]):
+                cw = pos[i, :2] + kp[i, w, 0] * ex + kp[i, w, 1] * ey
                 tone = "#202020" if spin_contact[i, w] else "#b0b0b0"
-                ax.plot(*zip(cw - r[i] * ex, cw + r[i] * ex), color=tone, linewidth=2.5, solid_capstyle="butt")
+                ax.plot(*zip(cw - r[i, w] * ex, cw + r[i, w] * ex), color=tone, linewidth=2.5,
+                        solid_capstyle="butt")
             if targets is not None and "x_goal" in ts:
                 ax.axvline(targets[i, 0], color=col, linestyle="--", linewidth=1.0)
             elif targets is not None:

@@ -26,6 +26,7 @@ import multiprocessing
 import os
 import sys
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -33,6 +34,8 @@ import gymnasium as gym
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
+from ..config.scene import SCENES_DIR
+from ..config.vehicle import CAR_ONLY, load_vehicle, resolve_vehicle_path
 from ..errors import suggest
 from .tasks import FLIP_COS, get_task
 
@@ -41,9 +44,25 @@ ACTION_HIGH = np.array([1.0, 1.0, 1.0], dtype=np.float32)
 OBS_LIMIT = 1000.0        # observations are clipped to [-OBS_LIMIT, OBS_LIMIT]
 # ground height samples: x forward, y left of the vehicle's heading, metres
 DEFAULT_HEIGHT_GRID = tuple((x, y) for x in (-3.0, -1.5, 0.0, 1.5, 3.0) for y in (-1.5, 0.0, 1.5))
-BASE_FEATURES = (
-    ("velocity_body", 3), ("angular_velocity_body", 3), ("gravity_body", 3), ("wheel_spin", 4),
-    ("wheel_contact", 4), ("steer_angle", 1))
+
+
+def base_features(n_wheels: int) -> tuple:
+    """The observation's first features and their sizes, for a vehicle of ``n_wheels`` wheels."""
+    return (("velocity_body", 3), ("angular_velocity_body", 3), ("gravity_body", 3), ("wheel_spin", n_wheels),
+            ("wheel_contact", n_wheels), ("steer_angle", 1))
+
+
+#: the paper's car's
+BASE_FEATURES = base_features(4)
+
+
+def vehicle_wheels(vehicle) -> tuple:
+    """(the vehicle file's absolute path or None, its wheel count) of the ``vehicle`` option: a
+    bundled vehicle's name or a path (relative to the working folder); None: the paper's car."""
+    if vehicle is None:
+        return None, 4
+    path = resolve_vehicle_path(str(vehicle), Path.cwd(), SCENES_DIR, "vehicle")
+    return str(path), load_vehicle(path).n_wheels
 
 
 def taichi_ready() -> bool:
@@ -223,6 +242,9 @@ class VehicleVectorEnv(VectorEnv):
             so vehicle i of any batch is the same as a one-vehicle env with
             ``vehicle_ids=[i]`` and the same seed.
         scene_overrides: extra dotted scene overrides (e.g. ``{"ground.friction": 0.7}``).
+        vehicle: a vehicle file (a bundled vehicle's name, e.g. ``"trike"``, or a path;
+            docs/VEHICLES.md) instead of the paper's car: the observation has its wheel count's
+            spins and contacts, the task's car layout keys are dropped, its other settings kept.
         lanes: SIMD lanes of the Simulator (default: its own choice).
         render_size: (width, height) of rendered frames, pixels.
         render_vehicles: how many vehicles (the first rows) :meth:`render` draws.
@@ -235,7 +257,8 @@ class VehicleVectorEnv(VectorEnv):
                  autoreset_mode=AutoresetMode.NEXT_STEP, max_episode_steps: int | None = None,
                  dt: float | None = None, substeps: int | None = None, fp: int | None = None, height_grid=None,
                  vehicle_ids=None, scene_overrides: dict | None = None, lanes: int | None = None,
-                 render_size=(480, 480), render_vehicles: int = 16, integrator: str | None = None):
+                 render_size=(480, 480), render_vehicles: int = 16, integrator: str | None = None,
+                 vehicle=None):
         from taichi_vehicle.config.integrators import RECOMMENDED
 
         rec = RECOMMENDED["undamped"]
@@ -244,6 +267,7 @@ class VehicleVectorEnv(VectorEnv):
         self.integrator = rec["integrator"] if integrator is None else integrator
 
         self.task = get_task(task)
+        self.vehicle, self.n_wheels = vehicle_wheels(vehicle)
         self.num_envs = positive_int(num_envs, "num_envs")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode = {render_mode!r}: must be None or 'rgb_array'")
@@ -269,8 +293,9 @@ class VehicleVectorEnv(VectorEnv):
         self.render_vehicles = int(render_vehicles)
 
         # -- spaces ---------------------------------------------------------------------
-        n_obs = sum(n for _, n in BASE_FEATURES) + self.task.n_features + len(self.height_grid)
-        self.obs_names = ([f"{k}[{i}]" if n > 1 else k for k, n in BASE_FEATURES for i in range(n)]
+        features = base_features(self.n_wheels)
+        n_obs = sum(n for _, n in features) + self.task.n_features + len(self.height_grid)
+        self.obs_names = ([f"{k}[{i}]" if n > 1 else k for k, n in features for i in range(n)]
                           + list(self.task.feature_names)
                           + [f"height[{x:g},{y:g}]" for x, y in self.height_grid])
         self.single_observation_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (n_obs,), np.float32)
@@ -321,13 +346,17 @@ class VehicleVectorEnv(VectorEnv):
 
         args = self._build_args
         self.fp = ensure_taichi(args["fp"])
-        overrides = {**self.task.scene_overrides(), "run.dt": self.dt, "run.integrator": self.integrator,
+        task = self.task.scene_overrides()
+        if self.vehicle is not None:        # the file places the wheels and gives their roles
+            task = {k: v for k, v in task.items() if k not in {f"vehicle.{c}" for c in CAR_ONLY}}
+            task["vehicle.file"] = self.vehicle
+        overrides = {**task, "run.dt": self.dt, "run.integrator": self.integrator,
                      "run.precision": f"f{self.fp}", **(args["scene_overrides"] or {})}
         self.scene = tv.load_scene(self.task.scene, overrides)
-        if self.scene.n_wheels != 4:
-            raise ValueError(f"vehicle.file = {self.scene['vehicle.file']}: the environments drive the "
-                             f"paper's four-wheeled car for now (observations of 4 wheels); this vehicle "
-                             f"has {self.scene.n_wheels}")
+        if self.scene.n_wheels != self.n_wheels:
+            raise ValueError(f"scene_overrides: vehicle.file = {self.scene['vehicle.file']} has "
+                             f"{self.scene.n_wheels} wheels; give the vehicle as VehicleVectorEnv(vehicle=...) "
+                             f"so that the observation is sized for it")
         self.ground_keys = [f"ground.params.{p}" for p in self.scene.ground_expr.param_names]
         # what options may set: any finite number (as a scene file), within the task's limits
         self._param_specs = {}
