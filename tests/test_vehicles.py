@@ -4,6 +4,8 @@ manoeuvres with known answers."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -121,6 +123,35 @@ def test_a_body_of_given_centre_and_box_and_per_vehicle_wheel_positions(tmp_path
     from taichi_vehicle.sweep.spec import resolve_key
     info = resolve_key(sc, "vehicle.wheel.2.position[0]")
     assert info.per_vehicle and info.component == 0
+
+
+ROOF = (Path(__file__).resolve().parent.parent / "scenes" / "vehicles" / "car4.toml").read_text() + """
+[body]
+contacts = [[1.5, 1.0, 1.3], [1.5, -1.0, 1.3], [-1.5, 1.0, 1.3], [-1.5, -1.0, 1.3]]
+"""
+
+
+def test_a_flipped_vehicle_lands_on_its_body_contact_points(f64, tmp_path):
+    """The car with four roof points 1.3 m above its axles (its rims reach 1.0 m), upside
+    down on the plane: it rests on the roof points, its centre 1.3 m up; without them on its
+    rims, 1.0 m up. The kernel matches the NumPy reference with them."""
+    roof = _write(tmp_path, ROOF, "roof.toml")
+    z = {}
+    for name, file in (("roof", str(roof)), ("car", "car4")):
+        sc = scene("plain_ground", vehicle__file=file, initial__roll=180.0, initial__place_on_ground=True,
+                   ground__damping=20.0, vehicle__spring_damping=2.0, run__duration=1.5)
+        a = tv.Simulator(sc, n_vehicles=1).run().as_arrays()
+        z[name] = a["body_com"][-1, 0, 2]
+    assert z["roof"] == pytest.approx(1.3, abs=0.02) and z["car"] == pytest.approx(1.0, abs=0.05)
+    sc = scene("cosine_wave", vehicle__file=str(roof), initial__roll=170.0, initial__place_on_ground=True,
+               ground__friction=0.0, run__duration=0.2)
+    sim, ref = tv.Simulator(sc, n_vehicles=2), NumpyReference(sc, build_batch(sc, 2), stick_speed=0.1)
+    sim.step(1500)
+    ref.step(1500)
+    assert ref.body_contacts > 0                            # the roof points touched
+    for k in ("x", "v", "L"):
+        scale = np.abs(ref.body_state()[k]).max()
+        assert np.abs(sim.body_state()[k] - ref.body_state()[k]).max() <= 1e-9 * scale, k
 
 
 def test_car4_as_a_file_is_the_car_bit_for_bit(f64):

@@ -92,6 +92,11 @@ class Scene:
         """The vehicle's wheel count (its topology; the paper's car: 4)."""
         return 4 if self.vehicle is None else self.vehicle.n_wheels
 
+    @property
+    def n_contacts(self) -> int:
+        """The body's contact points beside its axle points (topology; the paper's car: 0)."""
+        return 0 if self.vehicle is None else len(self.vehicle.body_contacts)
+
     def _wheel_value(self, dotted: str) -> float:
         parts = dotted.split(".")
         spec = self.vehicle

@@ -16,6 +16,9 @@ car built from the ``[vehicle]`` keys. A file::
                                  # (x, y, z, m) about the centre of mass; or
     # inertia = [0.4, 1.0, 1.2]  # its principal moments about x, y, z, kg m^2 (default:
                                  # from the axle points' masses)
+    contacts = [[1.5, 1.0, 0.8], [-1.5, 1.0, 0.8]]   # optional: more points of the body the
+                                 # ground pushes (body frame; massless), e.g. a roof a flipped
+                                 # vehicle lands on (its axle points always are)
 
     [[wheel]]                    # one table a wheel, in the order of the records' wheel axis
     name = "front"
@@ -62,7 +65,8 @@ WHEEL_KEYS = {
 WHEEL_VALUES = {"position": None, "radius": "wheel_radius", "half_axle": "half_axle", "mass": "wheel_mass",
                 "driven": None, "braked": None, "steer": None}
 BODY_KEYS = {"name": Key("str", "body"), "mass": Key("float", None, **POS), "com": Key("vec3", None),
-             "box": Key("vec3", None), "inertia": Key("vec3", None)}
+             "box": Key("vec3", None), "inertia": Key("vec3", None), "contacts": Key("points", None)}
+MAX_CONTACTS = 64
 TOP_KEYS = ("name", "description", "wheelbase", "body", "wheel")
 #: the [vehicle] keys that describe the paper's car's layout: meaningless with a file
 CAR_ONLY = ("half_length", "half_width", "driven")
@@ -83,6 +87,7 @@ class VehicleSpec:
     body_com: tuple | None = None
     body_box: tuple | None = None
     body_inertia: tuple | None = None
+    body_contacts: tuple = ()
 
     @property
     def n_wheels(self) -> int:
@@ -109,6 +114,13 @@ def resolve_vehicle_path(name: str, base: Path, scenes_dir: Path, where: str) ->
                      f"({', '.join(names)}){suggest(p.stem, names)}")
 
 
+def _points(v, where: str) -> tuple:
+    """A list of [x, y, z] points."""
+    if not isinstance(v, list) or not v or len(v) > MAX_CONTACTS:
+        raise SceneError(f"{where} = {v!r}: expected a list of 1 to {MAX_CONTACTS} points [x, y, z]")
+    return tuple(check_value(p, Key("vec3", None), f"{where}[{i}]") for i, p in enumerate(v))
+
+
 def _table(raw, keys: dict, where: str) -> dict:
     if not isinstance(raw, dict):
         raise SceneError(f"{where} must be a table")
@@ -117,6 +129,7 @@ def _table(raw, keys: dict, where: str) -> dict:
             raise SceneError(f"{where}: unknown key {k!r}{suggest(str(k), list(keys))}; keys are "
                              f"{', '.join(keys)}")
     return {k: (None if raw.get(k) is None and spec.default is None
+                else _points(raw[k], f"{where}: {k}") if spec.kind == "points"
                 else check_value(raw.get(k, spec.default), spec, f"{where}: {k}"))
             for k, spec in keys.items()}
 
@@ -164,7 +177,7 @@ def load_vehicle(path: Path) -> VehicleSpec:
     return VehicleSpec(source=src, name=str(raw.get("name", Path(path).stem)),
                        description=str(raw.get("description", "")), wheels=tuple(wheels),
                        body_mass=body["mass"], wheelbase=wb, body_com=body["com"], body_box=body["box"],
-                       body_inertia=body["inertia"])
+                       body_inertia=body["inertia"], body_contacts=body["contacts"] or ())
 
 
 def wheel_keys(spec: VehicleSpec) -> list[str]:

@@ -74,6 +74,9 @@ class Batch:
     values: dict = field(default_factory=dict)  # the per-vehicle value arrays used, by dotted key
     # (B,) vertical shift applied to initial.position by initial.place_on_ground (0 without it)
     placement_shift: np.ndarray | None = None
+    # (B, C, 3) more contact points of the body (a vehicle file's [body] contacts), offsets from
+    # its COM in its frame; massless, pushed by the ground like the axle points; C may be 0
+    body_contact: np.ndarray | None = None
     # driving: wheel roles and limits (Model), schedules (Control)
     wheel_driven: np.ndarray | None = None    # (B, W) 1 where throttle drives the wheel
     wheel_steered: np.ndarray | None = None   # (B, W) 1 where the wheel steers
@@ -126,6 +129,18 @@ class Batch:
         """(B, n_points, 3) body-frame offset of every point from its group's COM."""
         B = self.n_vehicles
         return np.concatenate([self.rim_offset.reshape(B, -1, 3), self.axle_offset], axis=1)
+
+    @property
+    def n_contacts(self) -> int:
+        """C, the body's contact points beside its axle points (topology)."""
+        return 0 if self.body_contact is None else self.body_contact.shape[1]
+
+    def contact_positions(self) -> np.ndarray:
+        """(B, C, 3) initial world positions of the body's extra contact points."""
+        W = self.n_wheels
+        if self.n_contacts == 0:
+            return np.zeros((self.n_vehicles, 0, 3))
+        return self.x[:, W, None] + self.body_contact @ np.swapaxes(self.R[:, W], -1, -2)
 
     def point_positions(self) -> np.ndarray:
         """(B, n_points, 3) initial world position of every point: x + R offset of its group."""
@@ -275,6 +290,7 @@ class Layout:
     wheelbase: np.ndarray
     body_com: np.ndarray | None = None       # (3,) the body's centre of mass, else its points' mean
     body_inertia: np.ndarray | None = None   # (B, 3, 3) about it, else from its points
+    contacts: np.ndarray | None = None       # (C, 3) more contact points of the body, body frame
 
 
 def car4_layout(V, B: int) -> Layout:
@@ -312,7 +328,8 @@ def file_layout(spec, V, B: int) -> Layout:
         inertia = np.broadcast_to(np.diag(np.asarray(spec.body_inertia, dtype=float)), (B, 3, 3)).copy()
     com = None if spec.body_com is None else np.asarray(spec.body_com, dtype=float)
     return Layout(centre=centre, radius=each("radius"), half_axle=each("half_axle"), wheel_mass=each("mass"),
-                  body_mass=m, wheelbase=wb, body_com=com, body_inertia=inertia)
+                  body_mass=m, wheelbase=wb, body_com=com, body_inertia=inertia,
+                  contacts=np.asarray(spec.body_contacts, dtype=float).reshape(-1, 3))
 
 
 def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict | None = None) -> Batch:
@@ -389,6 +406,9 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
         roles = np.stack([np.stack([V(f"vehicle.wheel.{i}.{k}") for i in range(W)], axis=1)
                           for k in ("driven", "steer", "braked")])
     sched_t, sched_v = control_schedules(val, B)
+    contact = None                             # the body's extra contact points, from its COM
+    if lay.contacts is not None and len(lay.contacts):
+        contact = lay.contacts[None, :, :] - body_com[:, None, :]
     batch = Batch(
         n_vehicles=B, n_rim=n_rim, rim_offset=rim_offset, rim_mass=rim_mass,
         axle_offset=axle_offset, axle_mass=axle_mass, axle_axis=axle_axis, spring_rest=spring_rest,
@@ -407,6 +427,7 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
         steer_rate=np.radians(V("vehicle.steer_rate")),
         ackermann=np.full(B, float(scene["vehicle.ackermann"])),
         schedule_t=sched_t, schedule_v=sched_v, terrain=terrain, terrain_index=terrain_index,
+        body_contact=contact,
     )
     if scene["initial.place_on_ground"]:
         shift = ground_contact_shift(batch, scene)

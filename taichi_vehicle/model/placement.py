@@ -43,9 +43,10 @@ def _ground_at(batch: Batch, scene: Scene, X: np.ndarray):
 
 
 def point_depths(batch: Batch, scene: Scene) -> np.ndarray:
-    """(B, n_points) depth of every initial point below the ground, -H/|grad H| (negative
-    above it; -H where the gradient vanishes or is undefined)."""
-    H, gn, _ = _ground_at(batch, scene, batch.point_positions())
+    """(B, n_points + C) depth of every initial point (and of the body's extra contact points)
+    below the ground, -H/|grad H| (negative above it; -H where the gradient vanishes or is
+    undefined)."""
+    H, gn, _ = _ground_at(batch, scene, np.concatenate([batch.point_positions(), batch.contact_positions()], axis=1))
     ok = np.isfinite(gn) & (gn > 0)
     return np.where(ok, -H / np.where(ok, gn, 1.0), -H)
 
@@ -96,14 +97,14 @@ def check_initial_placement(batch: Batch, scene: Scene) -> tuple[np.ndarray, str
 
 def ground_contact_shift(batch: Batch, scene: Scene, max_iter: int = 100) -> np.ndarray:
     """(B,) the vertical shift s of each whole vehicle after which its lowest point just
-    touches the ground: ``min over points of H(X + s e_z) = 0`` (H of all points, raising
-    or lowering), to :data:`PLACEMENT_TOLERANCE`.
+    touches the ground: ``min over points of H(X + s e_z) = 0`` (H of all points and of the
+    body's extra contact points, raising or lowering), to :data:`PLACEMENT_TOLERANCE`.
 
     Safeguarded Newton on F(s) = min_i H_i(s) (dF/ds = dH/dz of the lowest point), keeping
     a bracket [lo, hi] with F(lo) < 0 < F(hi) and bisecting when a step leaves it or dH/dz
     is not positive; without a bracket yet, steps of a growing multiple of the wheel radius
     towards the surface. F must grow with s (the ground below, the air above it)."""
-    X = batch.point_positions()
+    X = np.concatenate([batch.point_positions(), batch.contact_positions()], axis=1)
     B = batch.n_vehicles
     scale = np.maximum(np.linalg.norm(batch.rim_offset[:, :, 0], axis=-1).max(axis=1), 1e-3)
     s = np.zeros(B)

@@ -50,10 +50,10 @@ class ImplicitFrictionReference(NumpyReference):
         pb, ub = x[:, :, W, None] + a, v[:, :, W, None] + cross(omega[:, :, W, None], a)
         rr = matvec(Rw, self.r0)
         p, u = x[:, :, :W, None] + rr, v[:, :, :W, None] + cross(omega[:, :, :W, None], rr)
-        d = pb.reshape(3, B, W, 2, 1) - p[:, :, :, None, :]
+        d = pb[:, :, :2 * W].reshape(3, B, W, 2, 1) - p[:, :, :, None, :]
         length = np.sqrt(dot(d, d))
         nv = d / length
-        T = self.S * (length - self.L0) + self.D * dot(nv, ub.reshape(3, B, W, 2, 1) - u[:, :, :, None, :])
+        T = self.S * (length - self.L0) + self.D * dot(nv, ub[:, :, :2 * W].reshape(3, B, W, 2, 1) - u[:, :, :, None, :])
         f = T * nv
         # ground: every point; friction only on the body's points
         P = np.concatenate([p.reshape(3, B, W * n), pb], axis=2)
@@ -82,7 +82,7 @@ class ImplicitFrictionReference(NumpyReference):
         Tq[:, :, :W] += tw
         Fa = -f.sum(axis=-1)
         F[:, :, W] += Fg[:, :, W * n:].sum(axis=-1) + Fa.sum(axis=(-1, -2))
-        Tq[:, :, W] += (cross(a, Fg[:, :, W * n:]).sum(axis=-1) + cross(a.reshape(3, B, W, 2), Fa).sum(axis=(-1, -2))
+        Tq[:, :, W] += (cross(a, Fg[:, :, W * n:]).sum(axis=-1) + cross(a[:, :, :2 * W].reshape(3, B, W, 2), Fa).sum(axis=(-1, -2))
                         + np.where(self.mode0, -tw, 0.0).sum(axis=-1))
         # 3. each wheel's friction, solved
         fnr = fn[:, :W * n].reshape(B, W, n)

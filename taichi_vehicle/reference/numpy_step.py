@@ -159,7 +159,10 @@ class NumpyReference:
         comp = lambda a: cast(np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0))  # noqa: E731
         # model (as Model.load casts it: inverses in float64, then cast)
         self.r0 = comp(batch.rim_offset)                         # (3, B, W, n)
-        self.a_off = comp(batch.axle_offset)                     # (3, B, 2W)
+        # the body's points: its 2W axle points, then its C extra contact points (massless)
+        offs = (batch.axle_offset if batch.n_contacts == 0
+                else np.concatenate([batch.axle_offset, batch.body_contact], axis=1))
+        self.a_off = comp(offs)                                  # (3, B, 2W + C)
         self.axis0 = comp(batch.axle_axis)                       # (3, B, W)
         self.L0 = cast(np.swapaxes(batch.spring_rest, -1, -2))   # (B, W, 2, n)
         self.S = cast(batch.spring_stiffness)[:, None, None, None]
@@ -250,7 +253,7 @@ class NumpyReference:
         """(B, n_points, 3) world position of every point (rim points, then the 2W axle points)."""
         B, n, W = self.B, self.n_rim, self.W
         rr = matvec(self._R[:, :, :, :W, None], self.r0)
-        a = matvec(self._R[:, :, :, W, None], self.a_off)
+        a = matvec(self._R[:, :, :, W, None], self.a_off[:, :, :2 * W])
         p = np.concatenate([(self._x[:, :, :W, None] + rr).reshape(3, B, W * n),
                             self._x[:, :, W, None] + a], axis=2)
         return np.moveaxis(p, 0, -1)
@@ -302,22 +305,22 @@ class NumpyReference:
         Rb = R[:, :, :, W, None]                                 # (3, 3, B, 1)
         Rw = R[:, :, :, :W, None]                                # (3, 3, B, W, 1)
         # 2. point state from the groups' X, U, Omega (previous) and R (rotated)
-        a = matvec(Rb, self.a_off)                              # (3, B, 2W) body-frame offsets turned
+        a = matvec(Rb, self.a_off)                              # (3, B, 2W + C) body-frame offsets turned
         pb = x[:, :, W, None] + a
         ub = v[:, :, W, None] + cross(omega[:, :, W, None], a)
         rr = matvec(Rw, self.r0)                                # (3, B, W, n)
         p = x[:, :, :W, None] + rr
         u = v[:, :, :W, None] + cross(omega[:, :, :W, None], rr)
         # 3. springs: rim point (w, r) to axle ends (w, side); axes (3, B, wheel, side, rim point)
-        pa = pb.reshape(3, B, W, 2, 1)
-        ua = ub.reshape(3, B, W, 2, 1)
+        pa = pb[:, :, :2 * W].reshape(3, B, W, 2, 1)
+        ua = ub[:, :, :2 * W].reshape(3, B, W, 2, 1)
         d = pa - p[:, :, :, None, :]                             # (3, B, W, 2, n)
         length = np.sqrt(dot(d, d))
         nv = d / length
         T = self.S * (length - self.L0) + self.D * dot(nv, ua - u[:, :, :, None, :])
         f = T * nv                                               # force on the rim point
         # 4. ground on every point, rim and body
-        P = np.concatenate([p.reshape(3, B, W * n), pb], axis=2)  # (3, B, Wn + 2W)
+        P = np.concatenate([p.reshape(3, B, W * n), pb], axis=2)  # (3, B, Wn + 2W + C)
         U = np.concatenate([u.reshape(3, B, W * n), ub], axis=2)
         H = self._H(P[0], P[1], P[2], self.params[:, None, :])
         contact = H < 0.0
@@ -354,7 +357,7 @@ class NumpyReference:
             self.vehicle_contacts += int(np.count_nonzero(wheel_c.any(axis=1)))
             self.contact_steps += 1
         fp = (f[:, :, :, 0] + f[:, :, :, 1]) + Fg[:, :, :W * n].reshape(3, B, W, n)
-        fa = Fg[:, :, W * n:]                                    # (3, B, 2W) ground on the axle points
+        fa = Fg[:, :, W * n:]                                    # (3, B, 2W + C) ground on the body's points
         # 5.-6. forces and torques on each group: gravity, points, drive
         F = self.grav_force.copy()                               # (3, B, W + 1)
         F[:, :, :W] += fp.sum(axis=-1)
@@ -371,7 +374,7 @@ class NumpyReference:
             tw = self.torque * np.where(self.mode0, axle_world, ey)
             tb = np.where(self.mode0, -tw, 0.0)
         Tq[:, :, :W] += tw
-        a2 = a.reshape(3, B, W, 2)
+        a2 = a[:, :, :2 * W].reshape(3, B, W, 2)
         F[:, :, W] += fa.sum(axis=-1) + Fa.sum(axis=(-1, -2))
         Tq[:, :, W] += (cross(a, fa).sum(axis=-1) + cross(a2, Fa).sum(axis=(-1, -2))
                         + tb.sum(axis=-1))

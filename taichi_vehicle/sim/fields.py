@@ -58,6 +58,8 @@ class Model(Bound):
       max_speed: (B,) speed above which a vehicle is marked diverged
       wheel_driven, wheel_braked: (B, W) each wheel's share of the drive and brake torque;
         wheel_steered: (B, W) its steer gain (0 fixed, 1 the paper's front wheels)
+      contact_offset: (B, C, 3) the body's extra contact points (offsets from its COM, body
+        frame), only where C > 0 (a vehicle file's [body] contacts)
       kingpin: (B, W, 3) body-frame wheel centres, the steering axes (body z through them)
       wheelbase: (B,) front to rear axle (Ackermann geometry)
       max_drive_torque, max_brake_torque: (B,) N m per wheel at throttle 1 / brake 1
@@ -86,6 +88,8 @@ class Model(Bound):
         self.n_params = batch.ground_params.shape[1]
         self.ground_params = F(dtype, (self.n_params,))
         self.kingpin = F(dtype, (W, 3))
+        self.n_contacts = batch.n_contacts
+        self.contact_offset = F(dtype, (self.n_contacts, 3)) if self.n_contacts else None
         for k in self.ROLES:
             setattr(self, k, F(dtype, (W,)))
         for k in self.SCALARS:
@@ -114,6 +118,7 @@ class Model(Bound):
             (self.inv_inertia, np.linalg.inv(b.group_inertia).reshape(b.n_vehicles, b.n_wheels + 1, 9)),
             (self.ground_params, b.ground_params),
             (self.kingpin, b.kingpin),
+            *([(self.contact_offset, b.body_contact)] if self.n_contacts else []),
             *[(getattr(self, k), getattr(b, k)) for k in self.ROLES],
             *[(getattr(self, k), getattr(b, k)) for k in self.SCALARS]]
 

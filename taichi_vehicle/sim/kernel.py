@@ -63,14 +63,15 @@ def n_record_columns(n_wheels: int) -> int:
 class KernelSpec:
     """The compile-time constants of the fused kernel (``ti.static``): what it is compiled for.
 
-    n_wheels: the topology's wheel count W (the body is group W); n_rim: rim points per
-    wheel; fast: polynomial sin/cos (float32 runs); split_rotation,
+    n_wheels: the topology's wheel count W (the body is group W); n_contacts: the body's
+    contact points beside its axle points; n_rim: rim points per wheel; fast: polynomial sin/cos (float32 runs); split_rotation,
     implicit_spokes, implicit_friction: the scheme's traits (config/integrators.py);
     branch_free: the ground contact computed in every lane and masked (cheap gradients,
     several lanes); heightmap: the ground calls heightmap(x, y); pure_heightmap: H is
     exactly z - heightmap(x, y)."""
 
     n_wheels: int
+    n_contacts: int
     n_rim: int
     fast: bool
     split_rotation: bool

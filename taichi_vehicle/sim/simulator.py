@@ -123,7 +123,7 @@ class Simulator:
         self._theta = traits["spoke_theta"]
         self.n_wheels = self.batch.n_wheels
         self.spec = KernelSpec(
-            n_wheels=self.n_wheels, n_rim=self.n_rim, fast=fast, split_rotation=traits["split_rotation"],
+            n_wheels=self.n_wheels, n_contacts=self.batch.n_contacts, n_rim=self.n_rim, fast=fast, split_rotation=traits["split_rotation"],
             implicit_spokes=traits["implicit_spokes"], implicit_friction=traits["implicit_friction"],
             # (one vehicle per thread predicts the branch well: there it is faster, 0.10
             # against 0.13 s for the plain-ground scene). Not for heightmaps: their H is cheap
@@ -160,7 +160,8 @@ class Simulator:
         # loop iterations of StepKernel.advance per substep and per frame (exit tests included, no
         # loop unrolled), for the Vulkan launch limit; None: no limit
         W = self.n_wheels
-        self._step_loops = 1 + (W + 1) + (W + 1) + W * (self.n_rim + 1) + W
+        C = self.batch.n_contacts
+        self._step_loops = 1 + (W + 1) + (W + 1) + W * (self.n_rim + 1) + W + (C + 1 if C else 0)
         self._frame_loops = 2 * W + 4
         vulkan = ti.lang.impl.current_cfg().arch == ti.vulkan
         self._max_steps = ((_VULKAN_LOOP_BUDGET - self._frame_loops) // self._step_loops
@@ -340,7 +341,8 @@ class Simulator:
         scene = scene or self.scene
         if (scene["ground.H"] != self.scene["ground.H"] or scene["vehicle.rim_points"] != self.n_rim
                 or scene["run.precision"] != self.scene["run.precision"]
-                or scene["run.integrator"] != self.integrator or scene.n_wheels != self.n_wheels):
+                or scene["run.integrator"] != self.integrator or scene.n_wheels != self.n_wheels
+                or scene.n_contacts != self.batch.n_contacts):
             raise SceneError("reload: ground.H, vehicle.rim_points, run.precision, run.integrator and the "
                              "vehicle's wheel count cannot change")
         check_dt_resolves(float(scene["run.dt"]), self.dtype, scene.source)

@@ -216,7 +216,7 @@ class Stages:
     @ti.func
     def _body_contacts(self, d: ti.template(), pk, q, xb, vb, wb, Rb, steer, zero):
         """Stage 3: gravity on the body and the ground on its own points (the axle points,
-        turned with the steering) at orientation ``Rb``: the :class:`Push` on the body
+        turned with the steering, and its extra contact points) at orientation ``Rb``: the :class:`Push` on the body
         (``zero``: zeros in the lanes' type)."""
         m = d.m
         Fb = vec3(zero, zero, -m.gravity[pk] / m.inv_mass[pk, self.body])
@@ -226,6 +226,14 @@ class Stages:
             ax = self._axle_geometry(d, pk, w, steer)
             for side in ti.static(range(2)):
                 a = matvec(Rb, ax.a0 if ti.static(side == 0) else ax.a1)
+                fa, _fn, depth = self._ground_force(d, pk, q, xb + a, vb + cross(wb, a), False)
+                deepest = ti.max(deepest, depth)
+                Fb += fa
+                Tb += cross(a, fa)
+        if ti.static(self.spec.n_contacts > 0):
+            # the body's own contact points (a vehicle file's [body] contacts: a roof, a bumper)
+            for c in range(self.spec.n_contacts):
+                a = matvec(Rb, load_rows(m.contact_offset, (pk, c), 3))
                 fa, _fn, depth = self._ground_force(d, pk, q, xb + a, vb + cross(wb, a), False)
                 deepest = ti.max(deepest, depth)
                 Fb += fa
