@@ -58,14 +58,14 @@ def n_record_columns(n_wheels: int) -> int:
     return sum(record_columns(n_wheels).values())
 
 
-
 @dataclass(frozen=True)
 class KernelSpec:
     """The compile-time constants of the fused kernel (``ti.static``): what it is compiled for.
 
     n_wheels: the topology's wheel count W (the body is group W); n_contacts: the body's
-    contact points beside its axle points; n_rim: rim points per wheel; fast: polynomial sin/cos (float32 runs); split_rotation,
-    implicit_spokes, implicit_friction: the scheme's traits (config/integrators.py);
+    contact points beside its axle points; n_rim: rim points per wheel; fast: polynomial
+    sin/cos (float32 runs); split_rotation, implicit_spokes, implicit_friction: the scheme's
+    traits (config/integrators.py);
     branch_free: the ground contact computed in every lane and masked (cheap gradients,
     several lanes); heightmap: the ground calls heightmap(x, y); pure_heightmap: H is
     exactly z - heightmap(x, y)."""
@@ -106,7 +106,8 @@ class StepKernel(Stages, CoupledWheels):
     ``spec``: :class:`KernelSpec`; ``ground``: the ground's generated module
     (``ground_prep``, ``ground_H``, ``ground_H_grad``); ``lanes``: the fields'
     :class:`~taichi_vehicle.sim.packing.Lanes` (the lane width; each launch names the packs
-    it steps, so batches of any size share one compiled kernel, sim/pool.py); ``dtype``: ti.f32 or ti.f64; ``model``,
+    it steps, so batches of any size share one compiled kernel, sim/pool.py); ``dtype``:
+    ti.f32 or ti.f64; ``model``,
     ``state``, ``control``: the batch's fields; ``frames``: :class:`FrameBuffers`;
     ``spokes``: :class:`~taichi_vehicle.sim.spoke_fields.SpokeFields` (implicit spokes
     only); ``terrain``: :class:`~taichi_vehicle.sim.terrain_field.TerrainField` (heightmap
