@@ -216,3 +216,17 @@ def test_trike_circle_radius_is_wheelbase_over_tan_delta(f64):
     theory = 3.0 / np.tan(np.radians(sc["vehicle.max_steer_angle"]))
     assert r == pytest.approx(theory, rel=0.05)
     assert a["body_omega"][-1, 0, 2] > 0
+
+
+def test_a_sweep_over_vehicle_files_runs_each_wheel_count_as_its_own_batch(tmp_path):
+    import csv
+
+    from taichi_vehicle.cli import app as cli
+    out = tmp_path / "sw"
+    rc = cli.main(["sweep", "plain_ground", "--vary", "vehicle.file=car4,trike", "--vary",
+                   "vehicle.max_drive_torque=0,1", "--set", "run.duration=0.1", "--out", str(out), "--quiet"])
+    assert rc == 0
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert sorted({r["vehicle.file"] for r in rows}) == ["car4", "trike"] and len(rows) == 4
+    assert all(r["diverged"] == "0" for r in rows)
+
