@@ -29,6 +29,8 @@ accuracy and cost of each: docs/ACCURACY.md (``python tools/accuracy.py``).
   slope, docs/ACCURACY.md).
 """
 
+import math
+
 _EXPLICIT = {"implicit_spokes": False, "spoke_theta": 1.0}
 INTEGRATORS: dict[str, dict] = {
     "semi_implicit_euler": {"split_rotation": False, **_EXPLICIT, "implicit_friction": False},
@@ -60,15 +62,43 @@ def stiff_dashpots(scene, dt: float) -> bool:
     return dt * scene["vehicle.spring_damping"] * n / scene["vehicle.wheel_mass"] >= 0.5
 
 
+#: the schemes that take several bodies joined by joints (the coupled spoke solve is one
+#: body's and its wheels': implicit_spokes and implicit_spokes_friction do not)
+JOINT_SCHEMES = tuple(k for k, v in INTEGRATORS.items() if not v["implicit_spokes"])
+
+
+def joint_dt_limit(scene) -> float:
+    """The longest time step the scene's joints take (inf: none): each joint's explicit spring
+    k and dashpot c between bodies of reduced mass m need dt < 2 sqrt(m / k) and dt < 2 m / c;
+    half of the smaller bound."""
+    spec = scene.vehicle
+    if spec is None or not spec.joints:
+        return math.inf
+    mass = [scene["vehicle.body_mass"]] + [scene[f"vehicle.body.{j}.mass"] for j in range(1, spec.n_bodies)]
+    out = math.inf
+    for k, j in enumerate(spec.joints):
+        a, b = j["bodies"]
+        m = mass[a] * mass[b] / (mass[a] + mass[b])
+        kk, c = scene[f"vehicle.joint.{k}.stiffness"], scene[f"vehicle.joint.{k}.damping"]
+        out = min(out, 0.5 * 2.0 * math.sqrt(m / kk), 0.5 * 2.0 * m / c if c > 0 else math.inf)
+    return out
+
+
 def recommended(scene) -> dict:
     """``{"integrator", "dt", "class"}`` recommended for ``scene``: "damped" where its spoke
     dashpots are stiff at the undamped class's step (:func:`stiff_dashpots`), else
     "undamped"; the step shortened if needed so that ``run.frame_interval`` stays a whole
-    number of steps."""
-    import math
-
+    number of steps. A vehicle of several bodies (joints) gets implicit_friction, the best
+    scheme that takes joints, at a step where its dashpots are not stiff and its joints hold
+    (:func:`joint_dt_limit`): class "joints"."""
     cls = "damped" if stiff_dashpots(scene, RECOMMENDED["undamped"]["dt"]) else "undamped"
-    rec = RECOMMENDED[cls]
+    rec = dict(RECOMMENDED[cls])
+    if scene.vehicle is not None and scene.vehicle.n_bodies > 1:
+        n_spokes = 2 * scene["vehicle.rim_points"]
+        D = scene["vehicle.spring_damping"]
+        dash = 0.4 * scene["vehicle.wheel_mass"] / (D * n_spokes) if D > 0 else math.inf
+        cls, rec = "joints", {"integrator": "implicit_friction",
+                              "dt": min(RECOMMENDED["undamped"]["dt"], dash, joint_dt_limit(scene))}
     fi = scene["run.frame_interval"]
     n = max(1, math.ceil(fi / rec["dt"] - 1e-9))
     return {"integrator": rec["integrator"], "dt": fi / n, "class": cls}

@@ -16,7 +16,9 @@ from pathlib import Path
 
 from ..ground import BUNDLED, GroundExpressionError, parse_ground
 from ..terrain import TerrainError, validate_params
-from .vehicle import CAR_ONLY, WHEEL_KEYS, VehicleSpec, load_vehicle, resolve_vehicle_path, wheel_default, wheel_keys
+from .integrators import JOINT_SCHEMES
+from .vehicle import (CAR_ONLY, VehicleSpec, load_vehicle, part_default, part_spec, resolve_vehicle_path,
+                      wheel_keys)
 from .schema import (NONNEG, POS, SCHEMA, SECTIONS, TERRAIN_GENERATORS, Key, SceneError, _check_number,  # noqa: F401
                      suggest, check_value)
 
@@ -49,8 +51,8 @@ class Scene:
 
     def __getitem__(self, dotted: str):
         sec, _, key = dotted.partition(".")
-        if sec == "vehicle" and key.startswith("wheel."):
-            return self._wheel_value(dotted)
+        if sec == "vehicle" and key.startswith(("wheel.", "body.", "joint.")):
+            return self._part_value(dotted)
         if sec == "ground" and key.startswith("params."):
             return self.values["ground"]["params"][key[7:]]
         if sec == "ground" and key.startswith("terrain_params."):
@@ -97,15 +99,24 @@ class Scene:
         """The body's contact points beside its axle points (topology; the paper's car: 0)."""
         return 0 if self.vehicle is None else len(self.vehicle.body_contacts)
 
-    def _wheel_value(self, dotted: str) -> float:
-        parts = dotted.split(".")
-        spec = self.vehicle
-        if spec is None or len(parts) != 4 or not parts[2].isdigit() or parts[3] not in WHEEL_KEYS:
+    @property
+    def n_bodies(self) -> int:
+        """The vehicle's rigid bodies beside its wheels (topology; the paper's car: 1)."""
+        return 1 if self.vehicle is None else self.vehicle.n_bodies
+
+    @property
+    def topology(self) -> tuple:
+        """(n_bodies, each wheel's body, each contact point's body, each joint's (type, a, b)):
+        what a compiled kernel is specialised to beyond the wheel and contact counts."""
+        if self.vehicle is None:
+            return (1, (0,) * 4, (), ())
+        return self.vehicle.topology()
+
+    def _part_value(self, dotted: str):
+        """A vehicle file's wheel, link body or joint value (``vehicle.wheel.2.radius``)."""
+        if self.vehicle is None:
             raise KeyError(dotted)
-        i = int(parts[2])
-        if i >= spec.n_wheels:
-            raise KeyError(dotted)
-        return wheel_default(spec, self.values["vehicle"], i, parts[3])
+        return part_default(self.vehicle, self.values["vehicle"], dotted)
 
     def per_vehicle_keys(self) -> list[str]:
         keys = [f"{s}.{k}" for s, sec in SCHEMA.items() for k, spec in sec.items() if spec.per_vehicle]
@@ -208,12 +219,16 @@ def validate(raw: dict, source: str = "<scene>") -> Scene:
 
 def key_spec(dotted: str) -> Key:
     """The :class:`Key` of a scene key, the ground's parameters (``ground.params.A``) and a
-    vehicle file's wheel values (``vehicle.wheel.2.radius``) included."""
+    vehicle file's wheel, link body and joint values (``vehicle.wheel.2.radius``,
+    ``vehicle.body.1.mass``, ``vehicle.joint.0.stiffness``) included."""
     sec, _, name = dotted.partition(".")
     if sec == "ground" and name.startswith(("params.", "terrain_params.")):
         return Key("float", 0.0)
-    if sec == "vehicle" and name.startswith("wheel."):
-        return WHEEL_KEYS[name.rsplit(".", 1)[1]]
+    if sec == "vehicle" and name.startswith(("wheel.", "body.", "joint.")):
+        spec = part_spec(dotted)
+        if spec is None:
+            raise KeyError(dotted)
+        return spec
     return SCHEMA[sec][name]
 
 
@@ -237,6 +252,12 @@ def _check_vehicle(values: dict, given: dict, source: str) -> None:
         if spec.body_mass is not None:          # the file's values win over the scene's
             v["body_mass"] = spec.body_mass
         n_wheels = spec.n_wheels
+        scheme = values["run"]["integrator"]
+        if spec.n_bodies > 1 and scheme not in JOINT_SCHEMES:
+            raise SceneError(f"{source}: run.integrator = {scheme!r} cannot take a vehicle of several bodies "
+                             f"({path.name}: {', '.join(spec.body_names)}): its coupled spoke solve is one "
+                             f"body's; use one of {', '.join(JOINT_SCHEMES)} (--fast picks implicit_friction "
+                             f"and a time step the joints hold)")
     tq = values["control"]["wheel_torque"]
     if isinstance(tq, tuple) and len(tq) != n_wheels:
         raise SceneError(f"{source}: control.wheel_torque = {list(tq)}: {len(tq)} torques for a vehicle "

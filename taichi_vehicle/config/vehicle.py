@@ -31,10 +31,39 @@ car built from the ``[vehicle]`` keys. A file::
     steer = 1.0                  # steer gain: the wheel turns gain x the steering angle (0: fixed,
                                  # negative: opposite, as a rear-steered wheel)
 
-Topology (the number of wheels) is one per batch and part of the compile key; every number
-of a wheel is per vehicle: ``vehicle.wheel.<i>.<key>`` (``position``, ``radius``,
+Several bodies joined by joints (a trailer, a rover's rockers and bogies): ``[[body]]``
+tables instead of one ``[body]`` (the first is the main body: its pose is ``body_com``,
+``body_R`` of the records; the others are links), each wheel naming its ``body``, and
+``[[joint]]`` tables::
+
+    [[body]]
+    name = "trailer"
+    mass = 0.5                   # required beside the first body
+    com = [-3.0, 0.0, 0.0]       # optional where it has wheels (their axle points' mean)
+    box = [2.0, 1.6, 0.3]        # or inertia; required where it has no wheels
+
+    [[joint]]
+    name = "hitch"
+    type = "ball"                # ball: the two bodies share the point; pin: and an axis
+    bodies = ["car", "trailer"]
+    position = [-1.8, 0.0, 0.0]  # where, in the vehicle's frame (that of every position)
+    axis = [0.0, 1.0, 0.0]       # a pin's axis (type = "pin")
+    stiffness = 1e4              # N/m, the penalty spring holding the point together
+    damping = 50.0               # N s/m
+    angular_stiffness = 1e3      # N m/rad, holding a pin's axes together
+    angular_damping = 5.0        # N m s/rad, on the relative spin off the axis
+
+Every position is in one frame, the vehicle's (x forward, y left, z up); a body's offsets are
+taken from its centre of mass. Joints are stiff springs and dashpots (explicit): a joint's
+``stiffness`` k and ``damping`` c between bodies of reduced mass m need a time step under
+2 sqrt(m / k) and 2 m / c (:func:`taichi_vehicle.config.integrators.joint_dt_limit`).
+
+Topology (the number of wheels, bodies, joints and which body each hangs on) is one per
+batch and part of the compile key; every number of a wheel is per vehicle: ``vehicle.wheel.<i>.<key>`` (``position``, ``radius``,
 ``half_axle``, ``mass``, ``driven``, ``braked``, ``steer``; i from 0) varies in sweeps and
-``per_vehicle`` like any other per-vehicle key. The body's mass sits in its 2W axle points, as
+``per_vehicle`` like any other per-vehicle key, as do ``vehicle.body.<j>.mass`` (j >= 1; the
+first body's is ``vehicle.body_mass``) and ``vehicle.joint.<k>.<key>`` (``position``,
+``stiffness``, ``damping``, ``angular_stiffness``, ``angular_damping``). The body's mass sits in its 2W axle points, as
 the paper's car's, and its inertia follows from them unless ``box`` or ``inertia`` is given
 (a box's inertia scales with the per-vehicle body mass; given moments do not). Steering turns
 a wheel about the body's z axis through its centre.
@@ -59,18 +88,33 @@ WHEEL_KEYS = {
     "driven": Key("float", 0.0, **NONNEG),
     "braked": Key("float", 1.0, **NONNEG),
     "steer": Key("float", 0.0, lo=-1.0, hi=1.0),
+    "body": Key("str", ""),
 }
 #: a wheel's per-vehicle keys, ``vehicle.wheel.<i>.<key>``, and the [vehicle] key each
 #: defaults to (None: the file's value or WHEEL_KEYS' default)
 WHEEL_VALUES = {"position": None, "radius": "wheel_radius", "half_axle": "half_axle", "mass": "wheel_mass",
                 "driven": None, "braked": None, "steer": None}
+JOINT_KEYS = {
+    "name": Key("str", ""),
+    "type": Key("str", "ball", choices=("ball", "pin")),
+    "bodies": Key("names", None),
+    "position": Key("vec3", None),
+    "axis": Key("vec3", None),
+    "stiffness": Key("float", 1e4, **POS),
+    "damping": Key("float", 50.0, **NONNEG),
+    "angular_stiffness": Key("float", 1e3, **NONNEG),
+    "angular_damping": Key("float", 5.0, **NONNEG),
+}
+#: a joint's per-vehicle keys, ``vehicle.joint.<k>.<key>``
+JOINT_VALUES = ("position", "stiffness", "damping", "angular_stiffness", "angular_damping")
 BODY_KEYS = {"name": Key("str", "body"), "mass": Key("float", None, **POS), "com": Key("vec3", None),
              "box": Key("vec3", None), "inertia": Key("vec3", None), "contacts": Key("points", None)}
 MAX_CONTACTS = 64
-TOP_KEYS = ("name", "description", "wheelbase", "body", "wheel")
+TOP_KEYS = ("name", "description", "wheelbase", "body", "wheel", "joint")
 #: the [vehicle] keys that describe the paper's car's layout: meaningless with a file
 CAR_ONLY = ("half_length", "half_width", "driven")
 MAX_WHEELS = 64
+MAX_BODIES = 16
 
 
 @dataclass(frozen=True)
@@ -88,10 +132,47 @@ class VehicleSpec:
     body_box: tuple | None = None
     body_inertia: tuple | None = None
     body_contacts: tuple = ()
+    #: the bodies after the first (dicts of BODY_KEYS; mass, com, box, inertia, contacts)
+    links: tuple = ()
+    #: dicts of JOINT_KEYS, ``bodies`` as a pair of body indices (0: the first body)
+    joints: tuple = ()
+    body_name: str = "body"
 
     @property
     def n_wheels(self) -> int:
         return len(self.wheels)
+
+    @property
+    def n_bodies(self) -> int:
+        return 1 + len(self.links)
+
+    @property
+    def body_names(self) -> tuple:
+        return (self.body_name,) + tuple(b["name"] for b in self.links)
+
+    def wheel_hosts(self) -> tuple:
+        """The body (0..n_bodies-1) each wheel hangs on."""
+        return tuple(int(w["body"]) for w in self.wheels)
+
+    def contact_hosts(self) -> tuple:
+        """The body each contact point belongs to (the first body's, then each link's)."""
+        out = [0] * len(self.body_contacts)
+        for j, b in enumerate(self.links, start=1):
+            out += [j] * len(b["contacts"] or ())
+        return tuple(out)
+
+    def all_contacts(self) -> tuple:
+        """Every body's contact points, vehicle frame, in the order of :meth:`contact_hosts`."""
+        pts = list(self.body_contacts)
+        for b in self.links:
+            pts += list(b["contacts"] or ())
+        return tuple(pts)
+
+    def topology(self) -> tuple:
+        """What the compiled kernel is specialised to beyond the wheel count: the wheels'
+        bodies, the contact points' bodies and each joint's (type, body a, body b)."""
+        return (self.n_bodies, self.wheel_hosts(), self.contact_hosts(),
+                tuple((j["type"], j["bodies"][0], j["bodies"][1]) for j in self.joints))
 
 
 def vehicles_dir(scenes_dir: Path) -> Path:
@@ -121,6 +202,12 @@ def _points(v, where: str) -> tuple:
     return tuple(check_value(p, Key("vec3", None), f"{where}[{i}]") for i, p in enumerate(v))
 
 
+def _names(v, where: str) -> tuple:
+    if not isinstance(v, list) or not all(isinstance(n, str) for n in v):
+        raise SceneError(f"{where} = {v!r}: expected a list of body names")
+    return tuple(v)
+
+
 def _table(raw, keys: dict, where: str) -> dict:
     if not isinstance(raw, dict):
         raise SceneError(f"{where} must be a table")
@@ -130,6 +217,7 @@ def _table(raw, keys: dict, where: str) -> dict:
                              f"{', '.join(keys)}")
     return {k: (None if raw.get(k) is None and spec.default is None
                 else _points(raw[k], f"{where}: {k}") if spec.kind == "points"
+                else _names(raw[k], f"{where}: {k}") if spec.kind == "names"
                 else check_value(raw.get(k, spec.default), spec, f"{where}: {k}"))
             for k, spec in keys.items()}
 
@@ -157,17 +245,16 @@ def load_vehicle(path: Path) -> VehicleSpec:
         if wheel["position"] is None:
             raise SceneError(f"{where}: position = [x, y, z] (body frame, m) is required")
         wheels.append(wheel)
-    body = _table(raw.get("body", {}), BODY_KEYS, f"{src}: [body]")
-    if body["box"] is not None and body["inertia"] is not None:
-        raise SceneError(f"{src}: [body]: give box or inertia, not both")
-    for k in ("box", "inertia"):
-        if body[k] is not None and min(body[k]) <= 0.0:
-            raise SceneError(f"{src}: [body]: {k} = {list(body[k])}: every value must be > 0")
-    if body["inertia"] is not None:
-        a, b, c = body["inertia"]
-        if a + b < c or b + c < a or a + c < b:
-            raise SceneError(f"{src}: [body]: inertia = {[a, b, c]}: not the moments of a body "
-                             f"(each must be at most the sum of the other two)")
+    bodies = _bodies(raw.get("body", {}), src)
+    names = [b["name"] for b in bodies]
+    for i, w in enumerate(wheels):
+        w["body"] = _body_index(w["body"], names, f"{src}: wheel {i}" + (f" ({w['name']})" if w["name"] else ""))
+    joints = _joints(raw.get("joint", []), names, src)
+    _check_connected(names, joints, src)
+    for j, b in enumerate(bodies[1:], start=1):
+        if not any(w["body"] == j for w in wheels) and (b["com"] is None or (b["box"] is None and b["inertia"] is None)):
+            raise SceneError(f"{src}: body {j} ({b['name']}): a body without wheels needs com and box or inertia")
+    body = bodies[0]
     wb = raw.get("wheelbase")
     if wb is not None:
         wb = check_value(wb, Key("float", None, **POS), f"{src}: wheelbase")
@@ -177,12 +264,133 @@ def load_vehicle(path: Path) -> VehicleSpec:
     return VehicleSpec(source=src, name=str(raw.get("name", Path(path).stem)),
                        description=str(raw.get("description", "")), wheels=tuple(wheels),
                        body_mass=body["mass"], wheelbase=wb, body_com=body["com"], body_box=body["box"],
-                       body_inertia=body["inertia"], body_contacts=body["contacts"] or ())
+                       body_inertia=body["inertia"], body_contacts=body["contacts"] or (),
+                       links=tuple(bodies[1:]), joints=tuple(joints), body_name=body["name"])
+
+
+def _bodies(raw, src: str) -> list:
+    """``[body]`` (one body) or ``[[body]]`` (several: the first the main body), checked."""
+    tables = [raw] if isinstance(raw, dict) else raw
+    if not isinstance(tables, list) or not tables:
+        raise SceneError(f"{src}: body must be a table [body] or tables [[body]]")
+    if len(tables) > MAX_BODIES:
+        raise SceneError(f"{src}: {len(tables)} bodies; at most {MAX_BODIES}")
+    out = []
+    for j, t in enumerate(tables):
+        where = f"{src}: [body]" if isinstance(raw, dict) else f"{src}: body {j}"
+        b = _table(t, BODY_KEYS, where)
+        if len(tables) > 1 and "name" not in t:
+            raise SceneError(f"{where}: name is required where there are several bodies")
+        if b["box"] is not None and b["inertia"] is not None:
+            raise SceneError(f"{where}: give box or inertia, not both")
+        for k in ("box", "inertia"):
+            if b[k] is not None and min(b[k]) <= 0.0:
+                raise SceneError(f"{where}: {k} = {list(b[k])}: every value must be > 0")
+        if b["inertia"] is not None:
+            a, bb, c = b["inertia"]
+            if a + bb < c or bb + c < a or a + c < bb:
+                raise SceneError(f"{where}: inertia = {[a, bb, c]}: not the moments of a body "
+                                 f"(each must be at most the sum of the other two)")
+        if j > 0 and b["mass"] is None:
+            raise SceneError(f"{where} ({b['name']}): mass is required (only the first body's defaults "
+                             f"to vehicle.body_mass)")
+        if b["name"] in [o["name"] for o in out]:
+            raise SceneError(f"{where}: a second body named {b['name']!r}")
+        out.append(b)
+    return out
+
+
+def _body_index(name: str, names: list, where: str) -> int:
+    if name == "":
+        return 0
+    if name not in names:
+        raise SceneError(f"{where}: body = {name!r}: no such body{suggest(name, names)}; bodies are "
+                         f"{', '.join(names)}")
+    return names.index(name)
+
+
+def _joints(raw, names: list, src: str) -> list:
+    if not isinstance(raw, list):
+        raise SceneError(f"{src}: joints are [[joint]] tables")
+    out = []
+    for k, t in enumerate(raw):
+        where = f"{src}: joint {k}" + (f" ({t['name']})" if isinstance(t, dict) and t.get("name") else "")
+        j = _table(t, JOINT_KEYS, where)
+        pair = j["bodies"]
+        if pair is None or len(pair) != 2:
+            raise SceneError(f"{where}: bodies = [\"a\", \"b\"] (the two bodies it joins) is required")
+        a, b = (_body_index(n, names, where) for n in pair)
+        if a == b:
+            raise SceneError(f"{where}: bodies = {list(pair)}: a joint joins two different bodies")
+        j["bodies"] = (a, b)
+        if j["position"] is None:
+            raise SceneError(f"{where}: position = [x, y, z] (vehicle frame, m) is required")
+        if j["type"] == "pin":
+            if j["axis"] is None or sum(c * c for c in j["axis"]) == 0.0:
+                raise SceneError(f"{where}: a pin needs axis = [x, y, z] (not zero)")
+        elif j["axis"] is not None:
+            raise SceneError(f"{where}: axis is a pin's; a ball joint turns freely")
+        out.append(j)
+    return out
+
+
+def _check_connected(names: list, joints: list, src: str) -> None:
+    """Every body reached from the first through joints (one vehicle, not several)."""
+    seen, grew = {0}, True
+    while grew:
+        grew = False
+        for j in joints:
+            a, b = j["bodies"]
+            if (a in seen) != (b in seen):
+                seen |= {a, b}
+                grew = True
+    loose = [names[i] for i in range(len(names)) if i not in seen]
+    if loose:
+        raise SceneError(f"{src}: bodies {', '.join(loose)} are joined to nothing: add a [[joint]] to "
+                         f"{names[0]!r} or a body joined to it")
 
 
 def wheel_keys(spec: VehicleSpec) -> list[str]:
-    """The per-vehicle keys of every wheel of ``spec``."""
-    return [f"vehicle.wheel.{i}.{k}" for i in range(spec.n_wheels) for k in WHEEL_VALUES]
+    """The per-vehicle keys of every wheel, link body and joint of ``spec``."""
+    return ([f"vehicle.wheel.{i}.{k}" for i in range(spec.n_wheels) for k in WHEEL_VALUES]
+            + [f"vehicle.body.{j}.mass" for j in range(1, spec.n_bodies)]
+            + [f"vehicle.joint.{k}.{key}" for k in range(len(spec.joints)) for key in JOINT_VALUES])
+
+
+def part_key(dotted: str):
+    """``(table, index, key)`` of ``vehicle.wheel.<i>.<key>``, ``vehicle.body.<j>.mass`` or
+    ``vehicle.joint.<k>.<key>``; None for any other key."""
+    parts = dotted.split(".")
+    if (len(parts) != 4 or parts[0] != "vehicle" or parts[1] not in ("wheel", "body", "joint")
+            or not parts[2].isdigit()):
+        return None
+    keys = {"wheel": WHEEL_VALUES, "body": ("mass",), "joint": JOINT_VALUES}[parts[1]]
+    return (parts[1], int(parts[2]), parts[3]) if parts[3] in keys else None
+
+
+def part_spec(dotted: str) -> Key | None:
+    """The :class:`Key` of a wheel, link body or joint value (None: not one)."""
+    pk = part_key(dotted)
+    if pk is None:
+        return None
+    table, _, key = pk
+    return {"wheel": WHEEL_KEYS, "body": {"mass": Key("float", None, **POS)}, "joint": JOINT_KEYS}[table][key]
+
+
+def part_default(spec: VehicleSpec, vehicle: dict, dotted: str):
+    """The value of a wheel, link body or joint key before any per-vehicle value (KeyError:
+    no such part)."""
+    pk = part_key(dotted)
+    if pk is None:
+        raise KeyError(dotted)
+    table, i, key = pk
+    n = {"wheel": spec.n_wheels, "body": spec.n_bodies, "joint": len(spec.joints)}[table]
+    if not (i < n and (table != "body" or i >= 1)):
+        raise KeyError(dotted)
+    if table == "wheel":
+        return wheel_default(spec, vehicle, i, key)
+    v = spec.links[i - 1]["mass"] if table == "body" else spec.joints[i][key]
+    return tuple(float(c) for c in v) if key == "position" else float(v)
 
 
 def wheel_default(spec: VehicleSpec, vehicle: dict, i: int, key: str):

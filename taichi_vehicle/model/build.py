@@ -28,16 +28,15 @@ import numpy as np
 from ..config.scene import Key, Scene, key_spec
 from ..errors import SceneError, suggest
 from ..terrain import terrain_for_batch
+from .layout import car4_layout, file_layout
 from .placement import ground_contact_shift
 
-#: the paper's car: its wheel count, and the group index of its body
-N_WHEELS = 4
+#: the paper's car: the group index of its body
 BODY = 4
 CONTROLS = ("throttle", "brake", "steer")        # rows of the control schedules
 CONTROL_RANGE = {"throttle": (-1.0, 1.0), "brake": (0.0, 1.0), "steer": (-1.0, 1.0)}
 FRONT, REAR = (0, 1), (2, 3)
 DRIVEN = {"rear": REAR, "front": FRONT, "all": (0, 1, 2, 3)}
-WHEEL_SIGNS = np.array([[1, -1], [1, 1], [-1, -1], [-1, 1]], dtype=float)  # (x, y) corner signs
 
 
 @dataclass
@@ -77,6 +76,15 @@ class Batch:
     # (B, C, 3) more contact points of the body (a vehicle file's [body] contacts), offsets from
     # its COM in its frame; massless, pushed by the ground like the axle points; C may be 0
     body_contact: np.ndarray | None = None
+    # several bodies (a vehicle file's [[body]] tables): groups W..W+N-1 the bodies, W the main one
+    wheel_host: np.ndarray | None = None      # (W,) int: the body (0..N-1) each wheel hangs on
+    contact_host: np.ndarray | None = None    # (C,) int: the body each contact point belongs to
+    joint_types: tuple = ()                   # (J,) "ball" or "pin"
+    joint_bodies: tuple = ()                  # (J,) pairs (a, b) of body indices
+    joint_anchor: np.ndarray | None = None    # (B, J, 2, 3) the joint's point from body a's / b's COM, their frames
+    joint_axis: np.ndarray | None = None      # (B, J, 2, 3) a pin's unit axis in body a's / b's frame (a ball's: z)
+    joint_gain: np.ndarray | None = None      # (B, J, 4) stiffness, damping, angular stiffness, angular damping
+    #                                           (a ball joint's angular gains 0)
     # driving: wheel roles and limits (Model), schedules (Control)
     wheel_driven: np.ndarray | None = None    # (B, W) 1 where throttle drives the wheel
     wheel_steered: np.ndarray | None = None   # (B, W) 1 where the wheel steers
@@ -105,8 +113,75 @@ class Batch:
         return self.n_wheels
 
     @property
+    def n_bodies(self) -> int:
+        """N, the rigid bodies beside the wheels (groups W..W+N-1; the paper's car: 1)."""
+        return self.group_mass.shape[1] - self.n_wheels
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_types)
+
+    def hosts(self) -> np.ndarray:
+        """(W,) the body each wheel hangs on (0: the main body)."""
+        return np.zeros(self.n_wheels, dtype=int) if self.wheel_host is None else np.asarray(self.wheel_host)
+
+    def contact_hosts(self) -> np.ndarray:
+        """(C,) the body each extra contact point belongs to."""
+        return (np.zeros(self.n_contacts, dtype=int) if self.contact_host is None
+                else np.asarray(self.contact_host))
+
+    def topology(self) -> tuple:
+        """The compile-time topology beyond the wheel and contact counts: (n_bodies, the
+        wheels' bodies, the contact points' bodies, each joint's (type, a, b))."""
+        return (self.n_bodies, tuple(int(h) for h in self.hosts()), tuple(int(h) for h in self.contact_hosts()),
+                tuple((t, int(a), int(b)) for t, (a, b) in zip(self.joint_types, self.joint_bodies)))
+
+    @property
     def n_points(self) -> int:
+        """The points of the model: W n_rim rim points, then 2W axle points."""
         return self.n_wheels * (self.n_rim + 2)
+
+    @property
+    def n_drawn(self) -> int:
+        """The points drawn and recorded (``Simulator.points``): the model's, then each
+        joint's point twice (its copy on body a, then on body b), massless, for drawing."""
+        return self.n_points + 2 * self.n_joints
+
+    def joint_positions(self) -> np.ndarray:
+        """(B, 2J, 3) initial world positions of each joint's two copies (a's, b's)."""
+        W, J = self.n_wheels, self.n_joints
+        out = np.zeros((self.n_vehicles, 2 * J, 3))
+        for k, (a, b) in enumerate(self.joint_bodies):
+            for side, g in enumerate((W + a, W + b)):
+                out[:, 2 * k + side] = self.x[:, g] + np.einsum("bij,bj->bi", self.R[:, g], self.joint_anchor[:, k, side])
+        return out
+
+    def body_lines(self) -> np.ndarray | None:
+        """(n, 2) index pairs into the drawn points of the lines that draw the bodies: each
+        wheel's axle, and for each body a ring through its wheels' inner axle ends and its
+        joints' points, in order around it (None for a vehicle of one body and no joints: the
+        renderer's own frame through the wheels' inner axle ends, render/common.py)."""
+        if self.n_bodies == 1 and self.n_joints == 0:
+            return None
+        W, a0 = self.n_wheels, self.n_wheels * self.n_rim
+        pos = np.concatenate([self.point_positions()[0], self.joint_positions()[0]])
+        R0 = self.R[0, W]
+        local = (pos - self.x[0, W]) @ R0            # the vehicle's frame
+        hosts = self.hosts()
+        lines = [(a0 + 2 * w, a0 + 2 * w + 1) for w in range(W)]
+        for j in range(self.n_bodies):
+            # each wheel's inner axle end: the one nearer the vehicle's centre line
+            ring = [a0 + 2 * w + int(abs(local[a0 + 2 * w + 1, 1]) < abs(local[a0 + 2 * w, 1]))
+                    for w in range(W) if hosts[w] == j]
+            for k, (a, b) in enumerate(self.joint_bodies):
+                ring += [self.n_points + 2 * k + s for s, g in enumerate((a, b)) if g == j]
+            if len(ring) < 2:
+                continue
+            c = local[ring, :2]
+            order = np.argsort(np.arctan2(c[:, 1] - c[:, 1].mean(), c[:, 0] - c[:, 0].mean()), kind="stable")
+            ring = [ring[i] for i in order]
+            lines += [(ring[i], ring[(i + 1) % len(ring)]) for i in range(len(ring) if len(ring) > 2 else 1)]
+        return np.array(lines, dtype=np.int64)
 
     def springs(self) -> np.ndarray:
         """(n_springs, 2) point indices (rim point, axle point) of every spring."""
@@ -117,9 +192,9 @@ class Batch:
         return np.stack([rim, axle], axis=1)
 
     def point_group(self) -> np.ndarray:
-        """(n_points,) the group (0..W-1 wheel, W body) each point belongs to."""
+        """(n_points,) the group (0..W-1 wheel, W + j body j) each point belongs to."""
         W = self.n_wheels
-        return np.concatenate([np.repeat(np.arange(W), self.n_rim), np.full(2 * W, self.body)])
+        return np.concatenate([np.repeat(np.arange(W), self.n_rim), W + np.repeat(self.hosts(), 2)])
 
     def point_mass(self) -> np.ndarray:
         """(B, n_points) mass of every point."""
@@ -140,13 +215,20 @@ class Batch:
         W = self.n_wheels
         if self.n_contacts == 0:
             return np.zeros((self.n_vehicles, 0, 3))
-        return self.x[:, W, None] + self.body_contact @ np.swapaxes(self.R[:, W], -1, -2)
+        if self.n_bodies == 1:
+            return self.x[:, W, None] + self.body_contact @ np.swapaxes(self.R[:, W], -1, -2)
+        g = W + self.contact_hosts()
+        return self.x[:, g] + np.einsum("bcij,bcj->bci", self.R[:, g], self.body_contact)
 
     def point_positions(self) -> np.ndarray:
         """(B, n_points, 3) initial world position of every point: x + R offset of its group."""
         B, W = self.n_vehicles, self.n_wheels
         rim = self.x[:, :W, None] + self.rim_offset @ np.swapaxes(self.R[:, :W], -1, -2)
-        axle = self.x[:, W, None] + self.axle_offset @ np.swapaxes(self.R[:, W], -1, -2)
+        if self.n_bodies == 1:
+            axle = self.x[:, W, None] + self.axle_offset @ np.swapaxes(self.R[:, W], -1, -2)
+        else:
+            g = W + np.repeat(self.hosts(), 2)
+            axle = self.x[:, g] + np.einsum("bpij,bpj->bpi", self.R[:, g], self.axle_offset)
         return np.concatenate([rim.reshape(B, -1, 3), axle], axis=1)
 
 
@@ -275,63 +357,6 @@ def control_schedules(val: dict, n: int) -> tuple[np.ndarray, np.ndarray]:
     return T, Vv
 
 
-@dataclass
-class Layout:
-    """A vehicle's wheels, per vehicle, body frame (x forward, z up): ``centre`` (B, W, 3)
-    wheel centres, ``radius``, ``half_axle``, ``wheel_mass`` (B, W); ``body_mass`` (B,)
-    (spread over the 2W axle points); ``wheelbase`` (B,) of the Ackermann geometry; optionally
-    the body's centre of mass and inertia tensor (a vehicle file's ``com``, ``box``, ``inertia``)."""
-
-    centre: np.ndarray
-    radius: np.ndarray
-    half_axle: np.ndarray
-    wheel_mass: np.ndarray
-    body_mass: np.ndarray
-    wheelbase: np.ndarray
-    body_com: np.ndarray | None = None       # (3,) the body's centre of mass, else its points' mean
-    body_inertia: np.ndarray | None = None   # (B, 3, 3) about it, else from its points
-    contacts: np.ndarray | None = None       # (C, 3) more contact points of the body, body frame
-
-
-def car4_layout(V, B: int) -> Layout:
-    """The paper's car from the scene's ``vehicle.*`` values ``V(key)`` (B,): four wheels at
-    the corners (+-half_length, +-half_width)."""
-    hl, hw = V("vehicle.half_length"), V("vehicle.half_width")
-    corner = np.zeros((B, N_WHEELS, 3))
-    corner[..., 0] = WHEEL_SIGNS[:, 0] * hl[:, None]
-    corner[..., 1] = WHEEL_SIGNS[:, 1] * hw[:, None]
-    each = lambda k: np.repeat(V(k)[:, None], N_WHEELS, axis=1)  # noqa: E731
-    return Layout(centre=corner, radius=each("vehicle.wheel_radius"), half_axle=each("vehicle.half_axle"),
-                  wheel_mass=each("vehicle.wheel_mass"), body_mass=V("vehicle.body_mass"), wheelbase=2.0 * hl)
-
-
-def file_layout(spec, V, B: int) -> Layout:
-    """A vehicle file's wheels (:mod:`taichi_vehicle.config.vehicle`), each number per vehicle
-    (``vehicle.wheel.<i>.<key>``); the Ackermann wheelbase the file's, else the distance from
-    the steered wheels to the fixed ones along x (their means)."""
-    W = spec.n_wheels
-    each = lambda k: np.stack([V(f"vehicle.wheel.{i}.{k}") for i in range(W)], axis=1)  # noqa: E731
-    centre = each("position")                                # (B, W, 3)
-    if spec.wheelbase is not None:
-        wb = np.full(B, spec.wheelbase)
-    else:
-        x = centre[0, :, 0]
-        steered = np.array([w["steer"] != 0.0 for w in spec.wheels])
-        wb = np.full(B, abs(x[steered].mean() - x[~steered].mean()) if steered.any() and (~steered).any()
-                     else max(np.ptp(x), 1e-3))
-    m = V("vehicle.body_mass")
-    inertia = None
-    if spec.body_box is not None:
-        a, b, c = (float(v) ** 2 for v in spec.body_box)
-        inertia = (m / 12.0)[:, None, None] * np.diag([b + c, a + c, a + b])[None]
-    elif spec.body_inertia is not None:
-        inertia = np.broadcast_to(np.diag(np.asarray(spec.body_inertia, dtype=float)), (B, 3, 3)).copy()
-    com = None if spec.body_com is None else np.asarray(spec.body_com, dtype=float)
-    return Layout(centre=centre, radius=each("radius"), half_axle=each("half_axle"), wheel_mass=each("mass"),
-                  body_mass=m, wheelbase=wb, body_com=com, body_inertia=inertia,
-                  contacts=np.asarray(spec.body_contacts, dtype=float).reshape(-1, 3))
-
-
 def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict | None = None) -> Batch:
     """Build B vehicles from ``scene``; ``per_vehicle`` maps dotted keys to arrays of B values."""
     B = int(n_vehicles if n_vehicles is not None else scene["run.vehicles"])
@@ -352,11 +377,21 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
     axle[:, 0::2, 1] -= lay.half_axle
     axle[:, 1::2, 1] += lay.half_axle
     rim_mass = lay.wheel_mass / n_rim
-    axle_mass = np.repeat((lay.body_mass / (2 * W))[:, None], 2 * W, axis=1)
-    body_com = (np.einsum("bn,bni->bi", axle_mass, axle) / axle_mass.sum(1)[:, None] if lay.body_com is None
-                else np.broadcast_to(lay.body_com, (B, 3)).copy())
-    axle_offset = axle - body_com[:, None, :]
+    N, hosts = lay.n_bodies, lay.hosts
+    ph = np.repeat(hosts, 2)                                 # (2W,) each axle point's body
+    # each body's mass spread over the axle points of its wheels (a body without wheels: none)
+    per_body = np.bincount(ph, minlength=N)
+    axle_mass = np.ascontiguousarray(lay.body_mass[:, ph] / (2 * W if N == 1 else per_body[ph]))
+    of = lambda a, sel: a if sel.all() else a[:, sel]  # noqa: E731  (the whole array: the same sums, bit for bit)
+    coms = np.empty((B, N, 3))                               # each body's centre of mass, vehicle frame
+    for j in range(N):
+        sel = ph == j
+        coms[:, j] = (np.einsum("bn,bni->bi", of(axle_mass, sel), of(axle, sel)) / of(axle_mass, sel).sum(1)[:, None]
+                      if lay.body_com[j] is None else np.broadcast_to(lay.body_com[j], (B, 3)))
+    body_com = coms[:, 0]
+    axle_offset = axle - coms[:, ph]
     wheel_com_body = corner - body_com[:, None, :]           # rim points are symmetric about the centre
+    kingpin = corner - coms[:, hosts]                        # each wheel's centre from its body's COM
     # rest lengths: rim point (world = wheel centre + offset) to both axle ends, at rest
     rim_pos = corner[:, :, None, :] + rim_offset              # (B, W, n_rim, 3)
     ends = axle.reshape(B, W, 2, 3)
@@ -364,28 +399,35 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
     axis_vec = ends[:, :, 1] - ends[:, :, 0]
     axle_axis = axis_vec / np.linalg.norm(axis_vec, axis=-1, keepdims=True)
 
-    group_mass = np.concatenate([rim_mass * n_rim, axle_mass.sum(1, keepdims=True)], axis=1)
+    body_mass, body_inertia = np.empty((B, N)), np.empty((B, N, 3, 3))
+    for j in range(N):
+        sel = ph == j
+        body_mass[:, j] = of(axle_mass, sel).sum(1) if sel.any() else lay.body_mass[:, j]
+        body_inertia[:, j] = (inertia(of(axle_offset, sel), of(axle_mass, sel)) if lay.body_inertia[j] is None
+                              else lay.body_inertia[j])
+    group_mass = np.concatenate([rim_mass * n_rim, body_mass], axis=1)
     group_inertia = np.concatenate([
-        inertia(rim_offset, np.repeat(rim_mass[:, :, None], n_rim, axis=2)),
-        (inertia(axle_offset, axle_mass) if lay.body_inertia is None else lay.body_inertia)[:, None],
-    ], axis=1)
+        inertia(rim_offset, np.repeat(rim_mass[:, :, None], n_rim, axis=2)), body_inertia], axis=1)
+    G = W + N
 
     # Initial pose and motion in the world frame.
     R0 = rotation(2, V("initial.yaw")) @ rotation(1, V("initial.pitch")) @ rotation(0, V("initial.roll"))
     pos = V("initial.position")
-    x = np.empty((B, W + 1, 3))
+    x = np.empty((B, G, 3))
     x[:, W] = pos
     x[:, :W] = pos[:, None, :] + np.einsum("bij,bwj->bwi", R0, wheel_com_body - 0.0)
+    if N > 1:
+        x[:, W + 1:] = pos[:, None, :] + np.einsum("bij,bwj->bwi", R0, coms[:, 1:] - body_com[:, None, :])
     w_body = V("initial.body_spin")
     v = V("initial.velocity")[:, None, :] + np.cross(w_body[:, None, :], x - pos[:, None, :])
     spin = V("initial.wheel_spin")
-    omega = np.repeat(w_body[:, None, :], W + 1, axis=1)
+    omega = np.repeat(w_body[:, None, :], G, axis=1)
     if spin.ndim == 2:                                        # world angular velocity of each wheel
         omega[:, :W] = spin[:, None, :]
     else:
         axle_world = np.einsum("bij,bwj->bwi", R0, axle_axis)
         omega[:, :W] += spin[:, None, None] * axle_world
-    R = np.repeat(R0[:, None], W + 1, axis=1)
+    R = np.repeat(R0[:, None], G, axis=1)
     I_world = np.einsum("bgij,bgjk,bglk->bgil", R, group_inertia, R)
     L = np.einsum("bgij,bgj->bgi", I_world, omega)
 
@@ -406,9 +448,20 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
         roles = np.stack([np.stack([V(f"vehicle.wheel.{i}.{k}") for i in range(W)], axis=1)
                           for k in ("driven", "steer", "braked")])
     sched_t, sched_v = control_schedules(val, B)
-    contact = None                             # the body's extra contact points, from its COM
+    contact = None                             # the bodies' extra contact points, from their COM
     if lay.contacts is not None and len(lay.contacts):
-        contact = lay.contacts[None, :, :] - body_com[:, None, :]
+        contact = lay.contacts[None, :, :] - coms[:, lay.contact_hosts]
+    J = len(lay.joints)                        # joints: their points from each body's COM
+    anchor, jaxis, gain = np.zeros((B, J, 2, 3)), np.zeros((B, J, 2, 3)), np.zeros((B, J, 4))
+    for k, j in enumerate(lay.joints):
+        a, b = j["bodies"]
+        anchor[:, k, 0], anchor[:, k, 1] = j["position"] - coms[:, a], j["position"] - coms[:, b]
+        gain[:, k] = j["gain"]
+        if j["axis"] is not None:
+            jaxis[:, k] = j["axis"]
+        else:                                  # a ball joint: a pin with no angular spring and dashpot
+            jaxis[:, k] = (0.0, 0.0, 1.0)
+            gain[:, k, 2:] = 0.0
     batch = Batch(
         n_vehicles=B, n_rim=n_rim, rim_offset=rim_offset, rim_mass=rim_mass,
         axle_offset=axle_offset, axle_mass=axle_mass, axle_axis=axle_axis, spring_rest=spring_rest,
@@ -420,14 +473,17 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
         x=x, v=v, L=L, R=R, wheel_torque=V("control.wheel_torque"),
         drive_mode=np.full(B, drive, dtype=np.int32), values=val, placement_shift=np.zeros(B),
         wheel_driven=roles[0], wheel_steered=roles[1], wheel_braked=roles[2],
-        kingpin=wheel_com_body, wheelbase=lay.wheelbase,
+        kingpin=kingpin, wheelbase=lay.wheelbase,
         max_drive_torque=V("vehicle.max_drive_torque"), max_wheel_speed=V("vehicle.max_wheel_speed"),
         max_brake_torque=V("vehicle.max_brake_torque"),
         max_steer_angle=np.radians(V("vehicle.max_steer_angle")),
         steer_rate=np.radians(V("vehicle.steer_rate")),
         ackermann=np.full(B, float(scene["vehicle.ackermann"])),
         schedule_t=sched_t, schedule_v=sched_v, terrain=terrain, terrain_index=terrain_index,
-        body_contact=contact,
+        body_contact=contact, wheel_host=hosts.copy(),
+        contact_host=None if lay.contact_hosts is None else lay.contact_hosts.copy(),
+        joint_types=tuple(j["type"] for j in lay.joints), joint_bodies=tuple(tuple(j["bodies"]) for j in lay.joints),
+        joint_anchor=anchor, joint_axis=jaxis, joint_gain=gain,
     )
     if scene["initial.place_on_ground"]:
         shift = ground_contact_shift(batch, scene)
