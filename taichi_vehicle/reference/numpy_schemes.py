@@ -45,9 +45,8 @@ class ImplicitFrictionReference(NumpyReference):
         B, n, dt, W = self.B, self.n_rim, self.dt, self.W
         x, v, L, omega = self._x, self._v, self._L, self._omega
         R = _rotate(self._R, omega, 0.5 * dt)
-        Rb, Rw = R[:, :, :, W, None], R[:, :, :, :W, None]
-        a = matvec(Rb, self.a_off)
-        pb, ub = x[:, :, W, None] + a, v[:, :, W, None] + cross(omega[:, :, W, None], a)
+        Rw = R[:, :, :, :W, None]
+        a, pb, ub = self._body_points(x, v, omega, R)
         rr = matvec(Rw, self.r0)
         p, u = x[:, :, :W, None] + rr, v[:, :, :W, None] + cross(omega[:, :, :W, None], rr)
         d = pb[:, :, :2 * W].reshape(3, B, W, 2, 1) - p[:, :, :, None, :]
@@ -75,15 +74,13 @@ class ImplicitFrictionReference(NumpyReference):
         F[:, :, :W] += fp.sum(axis=-1)
         Tq = np.zeros_like(F)
         Tq[:, :, :W] = cross(rr, fp).sum(axis=-1)
-        axle = matvec(Rb, self.axis0)
+        axle = matvec(R[:, :, :, self.hg], self.axis0)
         ey = np.zeros_like(axle)
         ey[1] = 1.0
         tw = self.torque * np.where(self.mode0, axle, ey)
         Tq[:, :, :W] += tw
-        Fa = -f.sum(axis=-1)
-        F[:, :, W] += Fg[:, :, W * n:].sum(axis=-1) + Fa.sum(axis=(-1, -2))
-        Tq[:, :, W] += (cross(a, Fg[:, :, W * n:]).sum(axis=-1) + cross(a[:, :, :2 * W].reshape(3, B, W, 2), Fa).sum(axis=(-1, -2))
-                        + np.where(self.mode0, -tw, 0.0).sum(axis=-1))
+        self._on_bodies(F, Tq, a, Fg[:, :, W * n:], -f.sum(axis=-1), np.where(self.mode0, -tw, 0.0))
+        self._joint_forces(x, v, omega, R, F, Tq)
         # 3. each wheel's friction, solved
         fnr = fn[:, :W * n].reshape(B, W, n)
         N = fnr.sum(-1)

@@ -150,7 +150,9 @@ class NumpyReference:
         self.batch = batch
         self.B = B = batch.n_vehicles
         self.n_rim = n = batch.n_rim
-        self.W = W = batch.n_wheels                              # wheels; group W is the body
+        self.W = W = batch.n_wheels                              # wheels; groups W.. the bodies
+        self.N = batch.n_bodies
+        G = W + self.N
         self.dt = dt_.type(scene["run.dt"])
         self.orthonormalize_every = orthonormalize_every
         self.track_contacts = track_contacts
@@ -163,19 +165,27 @@ class NumpyReference:
         offs = (batch.axle_offset if batch.n_contacts == 0
                 else np.concatenate([batch.axle_offset, batch.body_contact], axis=1))
         self.a_off = comp(offs)                                  # (3, B, 2W + C)
+        # the group of each of those points (its wheel's body; the contact point's body), of each axle
+        self.pg = W + np.concatenate([np.repeat(batch.hosts(), 2), batch.contact_hosts()]).astype(int)
+        self.hg = W + batch.hosts().astype(int)
+        # joints: (type, group a, group b); their points and axes (3, B, J, 2), gains (B, J, 4)
+        self.joints = [(t, W + a, W + b) for t, (a, b) in zip(batch.joint_types, batch.joint_bodies)]
+        if self.joints:
+            self.j_anchor, self.j_axis = comp(batch.joint_anchor), comp(batch.joint_axis)
+            self.j_gain = cast(batch.joint_gain)
         self.axis0 = comp(batch.axle_axis)                       # (3, B, W)
         self.L0 = cast(np.swapaxes(batch.spring_rest, -1, -2))   # (B, W, 2, n)
         self.S = cast(batch.spring_stiffness)[:, None, None, None]
         self.D = cast(batch.spring_damping)[:, None, None, None]
-        self.inv_mass = cast(1.0 / batch.group_mass)             # (B, W + 1)
-        self.inv_I = cast(np.moveaxis(np.linalg.inv(batch.group_inertia), (-2, -1), (0, 1)))  # (3, 3, B, W + 1)
+        self.inv_mass = cast(1.0 / batch.group_mass)             # (B, W + N)
+        self.inv_I = cast(np.moveaxis(np.linalg.inv(batch.group_inertia), (-2, -1), (0, 1)))  # (3, 3, B, W + N)
         self.params = cast(batch.ground_params)                  # (B, P)
         self.Sg = cast(batch.ground_stiffness)
         self.mu = cast(batch.ground_friction)
         self.cg = cast(batch.ground_damping)
         self.reg = cast(batch.ground_friction_reg)
         self.vmax2 = cast(batch.max_speed) * cast(batch.max_speed)
-        self.grav_force = np.zeros((3, B, W + 1), dtype=dt_)    # [0, 0, -g] / inv_mass
+        self.grav_force = np.zeros((3, B, G), dtype=dt_)        # [0, 0, -g] / inv_mass
         self.grav_force[2] = -cast(batch.gravity)[:, None] / self.inv_mass
         self.torque = cast(batch.wheel_torque)                   # (B, W)
         self.mode0 = (np.asarray(batch.drive_mode) == 0)[:, None]  # (B, 1)
@@ -186,7 +196,7 @@ class NumpyReference:
 
     # ------------------------------------------------------------------ state
     def set_state(self, x, v, L, R):
-        """Load group state (B, W + 1, 3) x, v, L and (B, W + 1, 3, 3) R; Omega, status and
+        """Load group state (B, W + N, 3) x, v, L and (B, W + N, 3, 3) R; Omega, status and
         counters as ``State.load`` sets them (Omega from R I0^-1 R^T L in float64)."""
         b = self.batch
         inv_I = np.linalg.inv(b.group_inertia)
@@ -230,7 +240,7 @@ class NumpyReference:
         return np.moveaxis(self._R, (0, 1), (-2, -1))
 
     def body_speed(self):
-        """(B,) speed of each body's centre of mass."""
+        """(B,) speed of each main body's centre of mass."""
         v = self._v[:, :, self.W]
         return np.sqrt(dot(v, v))
 
@@ -252,10 +262,11 @@ class NumpyReference:
     def points(self):
         """(B, n_points, 3) world position of every point (rim points, then the 2W axle points)."""
         B, n, W = self.B, self.n_rim, self.W
+        g = self.pg[:2 * W]
         rr = matvec(self._R[:, :, :, :W, None], self.r0)
-        a = matvec(self._R[:, :, :, W, None], self.a_off[:, :, :2 * W])
+        a = matvec(self._R[:, :, :, g], self.a_off[:, :, :2 * W])
         p = np.concatenate([(self._x[:, :, :W, None] + rr).reshape(3, B, W * n),
-                            self._x[:, :, W, None] + a], axis=2)
+                            self._x[:, :, g] + a], axis=2)
         return np.moveaxis(p, 0, -1)
 
     # ------------------------------------------------------------------ stepping
@@ -302,12 +313,9 @@ class NumpyReference:
         x, v, L, omega = self._x, self._v, self._L, self._omega
         # 1. rotate every group with the previous Omega
         R = self._rotate(self._R, omega)
-        Rb = R[:, :, :, W, None]                                 # (3, 3, B, 1)
         Rw = R[:, :, :, :W, None]                                # (3, 3, B, W, 1)
         # 2. point state from the groups' X, U, Omega (previous) and R (rotated)
-        a = matvec(Rb, self.a_off)                              # (3, B, 2W + C) body-frame offsets turned
-        pb = x[:, :, W, None] + a
-        ub = v[:, :, W, None] + cross(omega[:, :, W, None], a)
+        a, pb, ub = self._body_points(x, v, omega, R)          # (3, B, 2W + C)
         rr = matvec(Rw, self.r0)                                # (3, B, W, n)
         p = x[:, :, :W, None] + rr
         u = v[:, :, :W, None] + cross(omega[:, :, :W, None], rr)
@@ -364,7 +372,7 @@ class NumpyReference:
         Tq = np.zeros_like(F)
         Tq[:, :, :W] = cross(rr, fp).sum(axis=-1)
         Fa = -f.sum(axis=-1)                                     # (3, B, W, 2) spokes on the axle ends
-        axle_world = matvec(Rb, self.axis0)                     # (3, B, W)
+        axle_world = matvec(R[:, :, :, self.hg], self.axis0)    # (3, B, W)
         if self.all_axle:
             tw = self.torque * axle_world
             tb = -tw
@@ -374,10 +382,8 @@ class NumpyReference:
             tw = self.torque * np.where(self.mode0, axle_world, ey)
             tb = np.where(self.mode0, -tw, 0.0)
         Tq[:, :, :W] += tw
-        a2 = a[:, :, :2 * W].reshape(3, B, W, 2)
-        F[:, :, W] += fa.sum(axis=-1) + Fa.sum(axis=(-1, -2))
-        Tq[:, :, W] += (cross(a, fa).sum(axis=-1) + cross(a2, Fa).sum(axis=(-1, -2))
-                        + tb.sum(axis=-1))
+        self._on_bodies(F, Tq, a, fa, Fa, tb)
+        self._joint_forces(x, v, omega, R, F, Tq)
         # 7. semi-implicit Euler, Omega with the rotated R
         v_new = v + F * (self.inv_mass * dt)
         x_new = x + v_new * dt
@@ -399,6 +405,49 @@ class NumpyReference:
             self.status[bad] = 1
             self.diverged_step[bad] = self.step_count
         self._x, self._v, self._L, self._omega, self._R = x_new, v_new, L_new, omega_new, R
+
+    def _body_points(self, x, v, omega, R):
+        """Offsets (world), positions and velocities (3, B, 2W + C) of the bodies' points:
+        each wheel's two axle points on its body, then the contact points."""
+        g = self.pg
+        a = matvec(R[:, :, :, g], self.a_off)
+        return a, x[:, :, g] + a, v[:, :, g] + cross(omega[:, :, g], a)
+
+    def _on_bodies(self, F, Tq, a, fa, Fa, tb):
+        """Add to each body's force and torque: the ground ``fa`` on its points at offsets ``a``
+        (3, B, 2W + C), the spokes ``Fa`` (3, B, W, 2) on its wheels' axle ends, the drive's
+        reaction ``tb`` (3, B, W)."""
+        B, W = self.B, self.W
+        a2 = a[:, :, :2 * W]
+        Fa2 = Fa.reshape(3, B, 2 * W)
+        for G in range(W, W + self.N):
+            on, ax, wh = self.pg == G, self.pg[:2 * W] == G, self.hg == G
+            F[:, :, G] += fa[:, :, on].sum(axis=-1) + Fa2[:, :, ax].sum(axis=-1)
+            Tq[:, :, G] += (cross(a[:, :, on], fa[:, :, on]).sum(axis=-1)
+                            + cross(a2[:, :, ax], Fa2[:, :, ax]).sum(axis=-1) + tb[:, :, wh].sum(axis=-1))
+
+    def _joint_forces(self, x, v, omega, R, F, Tq):
+        """Add each joint's spring and dashpot (a pin's angular ones too) to its two bodies,
+        from the bodies' previous x, v, Omega and rotated R (as the kernel's stage 3)."""
+        for k, (kind, ga, gb) in enumerate(self.joints):
+            ra = matvec(R[:, :, :, ga], self.j_anchor[:, :, k, 0])
+            rb = matvec(R[:, :, :, gb], self.j_anchor[:, :, k, 1])
+            gap = (x[:, :, ga] + ra) - (x[:, :, gb] + rb)
+            slip = (v[:, :, ga] + cross(omega[:, :, ga], ra)) - (v[:, :, gb] + cross(omega[:, :, gb], rb))
+            g = self.j_gain[:, k]
+            f = -(gap * g[:, 0] + slip * g[:, 1])
+            F[:, :, ga] += f
+            F[:, :, gb] -= f
+            Tq[:, :, ga] += cross(ra, f)
+            Tq[:, :, gb] -= cross(rb, f)
+            if kind == "pin":                 # (the kernel computes it for a ball joint too, with zero gains)
+                na = matvec(R[:, :, :, ga], self.j_axis[:, :, k, 0])
+                nb = matvec(R[:, :, :, gb], self.j_axis[:, :, k, 1])
+                n = (na + nb) / np.sqrt(dot(na + nb, na + nb))
+                dw = omega[:, :, ga] - omega[:, :, gb]
+                t = cross(na, nb) * g[:, 2] - (dw - n * dot(n, dw)) * g[:, 3]
+                Tq[:, :, ga] += t
+                Tq[:, :, gb] -= t
 
     # ------------------------------------------------------------------ bookkeeping
     def state_nbytes(self) -> int:

@@ -133,7 +133,7 @@ def render_dir(run_dir, vehicles=None, opts: Options | None = None, color_by: st
     region = (fin.min(0), fin.max(0)) if len(fin) else (np.full(3, -1.0), np.full(3, 1.0))
     W = int(data.get("n_wheels", 4))
     topo = Topology.build(int(data.get("n_rim", (pts.shape[2] - 2 * W) // W)), data.get("springs"), W,
-                          data.get("wheel_centres"))
+                          data.get("wheel_centres"), data.get("body_lines"))
     gp = data.get("ground_params", np.zeros((B, 1)))
     dt = float(t[1] - t[0]) if len(t) > 1 else float(scene["run"]["frame_interval"])
     terrain = None

@@ -6,7 +6,10 @@ points ``w*n_rim + r``, then the body's 8 axle ends ``4*n_rim + 2*w (+1)``), joi
 
 - rims: consecutive rim points of each wheel, a closed loop (red in the paper's figure 1),
 - spokes: the springs, rim point to axle end (blue),
-- body: each wheel's axle and the rectangle joining the four inner axle ends (black).
+- body: each wheel's axle and the rectangle joining the four inner axle ends (black); a
+  vehicle of several bodies: a ring a body through its wheels' inner axle ends and its
+  joints' points (drawn after the model's points), so a hitch or a pin shows where the rings
+  meet.
 """
 
 from __future__ import annotations
@@ -43,10 +46,12 @@ class Topology:
 
     @classmethod
     def build(cls, n_rim: int, springs: np.ndarray | None = None, n_wheels: int = 4,
-              centres: np.ndarray | None = None) -> "Topology":
+              centres: np.ndarray | None = None, body_lines: np.ndarray | None = None) -> "Topology":
         """``centres``: (W, 2+) body-frame wheel centres (default: the paper's car's corners,
         front right, front left, rear right, rear left); the frame joins the wheels' inner
-        axle ends in order around the vehicle."""
+        axle ends in order around the vehicle. ``body_lines``: the body's lines as a vehicle
+        of several bodies gives them (``Batch.body_lines``: each body's ring through its
+        wheels' inner axle ends and its joints' points, drawn after the model's points)."""
         n_rim, W = int(n_rim), int(n_wheels)
         w, r = np.meshgrid(np.arange(W), np.arange(n_rim), indexing="ij")
         rims = np.stack([w * n_rim + r, w * n_rim + (r + 1) % n_rim], axis=-1).reshape(-1, 2)
@@ -63,12 +68,16 @@ class Topology:
         axles = [(a + 2 * k, a + 2 * k + 1) for k in range(W)]
         frame = [(inner[ring[i]], inner[ring[(i + 1) % W]]) for i in range(W)] if W > 1 else []
         body = np.array(axles + frame, dtype=np.int64)
-        return cls(n_rim, a + 2 * W, rims.astype(np.int64), np.asarray(springs, dtype=np.int64), body)
+        n = a + 2 * W
+        if body_lines is not None:
+            body = np.asarray(body_lines, dtype=np.int64)
+            n = max(n, int(body.max()) + 1)
+        return cls(n_rim, n, rims.astype(np.int64), np.asarray(springs, dtype=np.int64), body)
 
     @classmethod
     def of_batch(cls, batch) -> "Topology":
         """The lines of a :class:`~taichi_vehicle.model.build.Batch`'s vehicles."""
-        return cls.build(batch.n_rim, batch.springs(), batch.n_wheels, batch.kingpin[0])
+        return cls.build(batch.n_rim, batch.springs(), batch.n_wheels, batch.kingpin[0], batch.body_lines())
 
 
 def parse_size(text: str) -> tuple[int, int]:

@@ -40,7 +40,7 @@ class CoupledWheels:
         S = load_rows(sp.M_b, (pk,), 36)
         rhs = ti.Matrix.rows([h * 0.0] * 6)
         for w in range(self.n_wheels):
-            wf = self._wheel_forces(d, pk, q, w, dt, xb, vb, wb, Rb, steer, throttle, brake)
+            wf = self._wheel_forces(d, pk, q, w, dt, xb, vb, wb, Rb, steer, throttle, brake, ti.static(self.body))
             Fw, Tw, Fs, Ts, dw, fn_sum, Rw = wf.F, wf.T, wf.Fs, wf.Ts, wf.deepest, wf.fn, wf.R
             n_sum, r_sum, brk = wf.n_sum, wf.r_sum, wf.brake
             deepest = ti.max(deepest, dw)

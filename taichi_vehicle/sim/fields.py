@@ -40,7 +40,9 @@ class Bound:
 class Model(Bound):
     """Static per-vehicle parameters (shapes as handed out, batch axis first).
 
-    W is the topology's wheel count (``n_wheels``; the paper's car: 4), group W the body.
+    W is the topology's wheel count (``n_wheels``; the paper's car: 4), groups W..W+N-1 the
+    N bodies (``n_bodies``; the paper's car: 1), group W the main one. Offsets of a wheel's
+    axle points, kingpin and contact points are from the COM of the body they belong to.
 
     Fields:
       rim_offset: (B, W, n_rim, 3) body-frame offsets of rim points from their wheel's COM
@@ -50,8 +52,8 @@ class Model(Bound):
       axle_axis: (B, W, 3) body-frame unit axle direction of each wheel
       spring_rest: (B, W, n_rim, 2) rest length, rim point to axle end 0 / 1
       spring_stiffness, spring_damping: (B,) S and D of every spoke
-      inv_mass: (B, W + 1) 1 / mass of each group (0..W-1 wheels, W body)
-      inv_inertia: (B, W + 1, 9) body-frame inverse inertia tensor of each group, row-major
+      inv_mass: (B, W + N) 1 / mass of each group (0..W-1 wheels, W.. bodies)
+      inv_inertia: (B, W + N, 9) body-frame inverse inertia tensor of each group, row-major
       ground_params: (B, P) parameters of the ground expression
       ground_stiffness, ground_friction, ground_damping, ground_friction_reg: (B,)
       gravity: (B,) m/s^2 along -z
@@ -61,6 +63,9 @@ class Model(Bound):
       contact_offset: (B, C, 3) the body's extra contact points (offsets from its COM, body
         frame), only where C > 0 (a vehicle file's [body] contacts)
       kingpin: (B, W, 3) body-frame wheel centres, the steering axes (body z through them)
+      joint_anchor: (B, J, 2, 3) each joint's point from body a's / body b's COM, their frames
+      joint_axis: (B, J, 2, 3) a pin's unit axis in body a's / b's frame (J > 0 only)
+      joint_gain: (B, J, 4) stiffness, damping, angular stiffness, angular damping
       wheelbase: (B,) front to rear axle (Ackermann geometry)
       max_drive_torque, max_brake_torque: (B,) N m per wheel at throttle 1 / brake 1
       max_wheel_speed: (B,) rad/s relative to the body beyond which no drive torque (0: none)
@@ -74,7 +79,7 @@ class Model(Bound):
     ROLES = ("wheel_driven", "wheel_steered", "wheel_braked")
 
     def __init__(self, batch: Batch, dtype, lanes: Lanes, load: bool = True):
-        n, W = batch.n_rim, batch.n_wheels
+        n, W, G = batch.n_rim, batch.n_wheels, batch.n_wheels + batch.n_bodies
         self.lanes, self.n_rim, self.n_wheels, self.dtype = lanes, n, W, dtype
         F = lanes.field
         self.rim_offset = F(dtype, (W, n, 3))
@@ -83,13 +88,17 @@ class Model(Bound):
         self.axle_mass = F(dtype, (2 * W,))
         self.axle_axis = F(dtype, (W, 3))
         self.spring_rest = F(dtype, (W, n, 2))
-        self.inv_mass = F(dtype, (W + 1,))
-        self.inv_inertia = F(dtype, (W + 1, 9))
+        self.inv_mass = F(dtype, (G,))
+        self.inv_inertia = F(dtype, (G, 9))
         self.n_params = batch.ground_params.shape[1]
         self.ground_params = F(dtype, (self.n_params,))
         self.kingpin = F(dtype, (W, 3))
         self.n_contacts = batch.n_contacts
         self.contact_offset = F(dtype, (self.n_contacts, 3)) if self.n_contacts else None
+        self.n_joints = J = batch.n_joints
+        self.joint_anchor = F(dtype, (J, 2, 3)) if J else None
+        self.joint_axis = F(dtype, (J, 2, 3)) if J else None
+        self.joint_gain = F(dtype, (J, 4)) if J else None
         for k in self.ROLES:
             setattr(self, k, F(dtype, (W,)))
         for k in self.SCALARS:
@@ -115,10 +124,12 @@ class Model(Bound):
             (self.axle_axis, b.axle_axis),
             (self.spring_rest, b.spring_rest),
             (self.inv_mass, 1.0 / b.group_mass),
-            (self.inv_inertia, np.linalg.inv(b.group_inertia).reshape(b.n_vehicles, b.n_wheels + 1, 9)),
+            (self.inv_inertia, np.linalg.inv(b.group_inertia).reshape(b.n_vehicles, -1, 9)),
             (self.ground_params, b.ground_params),
             (self.kingpin, b.kingpin),
             *([(self.contact_offset, b.body_contact)] if self.n_contacts else []),
+            *([(self.joint_anchor, b.joint_anchor), (self.joint_axis, b.joint_axis), (self.joint_gain, b.joint_gain)]
+              if self.n_joints else []),
             *[(getattr(self, k), getattr(b, k)) for k in self.ROLES],
             *[(getattr(self, k), getattr(b, k)) for k in self.SCALARS]]
 
@@ -133,9 +144,9 @@ class Model(Bound):
 
 @ti.data_oriented
 class State(Bound):
-    """Dynamic state of each rigid group (0..W-1 wheels, W body) and per-vehicle status.
+    """Dynamic state of each rigid group (0..W-1 wheels, W..W+N-1 bodies) and per-vehicle status.
 
-    Fields (shapes as handed out by :meth:`to_numpy`; G = W + 1 groups):
+    Fields (shapes as handed out by :meth:`to_numpy`; G = W + N groups):
       x: (B, G, 3) centre of mass, world
       v: (B, G, 3) velocity of the centre of mass
       L: (B, G, 3) angular momentum about the centre of mass
@@ -146,13 +157,16 @@ class State(Bound):
       max_penetration: (B,) deepest penetration of any point below the ground so far, m
       wheel_normal_force: (B, W) ground normal force on each wheel's rim at the last step, N
       steer_angle: (B,) steering angle now (rate-limited towards steer * max_steer_angle), rad
-      X: (B, n_points, 3) world positions of all points, filled by ``write_points``
+      X: (B, n_drawn, 3) world positions of all points (and the joints' points, drawn), filled
+        by ``write_points``
+      push_F, push_T: (B, N, 3) scratch of the kernel's substep: the force and torque on each
+        body (several bodies only, linked.py)
     """
 
     def __init__(self, batch: Batch, dtype, lanes: Lanes, load: bool = True):
         self.lanes = lanes
         F = lanes.field
-        G = batch.n_wheels + 1
+        G = batch.n_wheels + batch.n_bodies
         self.x = F(dtype, (G, 3))
         self.v = F(dtype, (G, 3))
         self.L = F(dtype, (G, 3))
@@ -163,7 +177,10 @@ class State(Bound):
         self.max_penetration = F(dtype)
         self.wheel_normal_force = F(dtype, (batch.n_wheels,))
         self.steer_angle = F(dtype)
-        self.X = F(dtype, (batch.n_points, 3))
+        self.X = F(dtype, (batch.n_drawn, 3))
+        if batch.n_bodies > 1:
+            self.push_F = F(dtype, (batch.n_bodies, 3))
+            self.push_T = F(dtype, (batch.n_bodies, 3))
         if load:
             self.load(batch)
 
@@ -183,7 +200,7 @@ class State(Bound):
             (self.x, b.x),
             (self.v, b.v),
             (self.L, b.L),
-            (self.R, b.R.reshape(B, b.n_wheels + 1, 9)),
+            (self.R, b.R.reshape(B, -1, 9)),
             (self.omega, np.einsum("bgij,bgjk,bglk,bgl->bgi", b.R, inv_I, b.R, b.L)),
             (self.status, 0),
             (self.diverged_step, -1),

@@ -19,6 +19,9 @@ precision in the constructor):
 5. ``_integrate_body`` -> ``Group`` (the body's new state; split rotation: the second half);
 6. divergence check.
 
+A vehicle of several bodies joined by joints runs the same stages over every body
+(``_linked_bodies``, linked.py), the joints' forces added in stage 3.
+
 :class:`StepKernel` is built from what it reads and writes, declared in its constructor:
 the compile-time constants (:class:`KernelSpec`), the ground's generated functions, the
 lanes, the Model, State and Control fields, the frame buffers (:class:`FrameBuffers`) and,
@@ -37,25 +40,30 @@ from .lanes import dot, load_rows, matvec, select_rows, store_cols, store_rows, 
 from .passes.apply_steering import update_steer_angle
 from .passes.rotate_rigid_groups import orthonormalize, rotate_group
 from .coupled import CoupledWheels
+from .linked import LinkedBodies
 from .stages import Stages
 
 
-def record_columns(n_wheels: int) -> dict:
+def record_columns(n_wheels: int, n_bodies: int = 1) -> dict:
     """The per-frame records and their widths for W = ``n_wheels`` wheels, in column order:
-    body_com 3, body_vel 3, wheel_spin W, body_R 9, body_omega 3, wheel_normal_force W."""
-    return {"body_com": 3, "body_vel": 3, "wheel_spin": n_wheels, "body_R": 9, "body_omega": 3,
-            "wheel_normal_force": n_wheels}
+    body_com 3, body_vel 3, wheel_spin W, body_R 9, body_omega 3, wheel_normal_force W; with
+    N = ``n_bodies`` > 1 the other bodies' poses, link_com 3 (N - 1), link_R 9 (N - 1)."""
+    out = {"body_com": 3, "body_vel": 3, "wheel_spin": n_wheels, "body_R": 9, "body_omega": 3,
+           "wheel_normal_force": n_wheels}
+    if n_bodies > 1:
+        out.update(link_com=3 * (n_bodies - 1), link_R=9 * (n_bodies - 1))
+    return out
 
 
-def first_columns(n_wheels: int) -> dict:
+def first_columns(n_wheels: int, n_bodies: int = 1) -> dict:
     """Each record's first column."""
-    widths = record_columns(n_wheels)
+    widths = record_columns(n_wheels, n_bodies)
     return {k: sum(list(widths.values())[:i]) for i, k in enumerate(widths)}
 
 
-def n_record_columns(n_wheels: int) -> int:
-    """The record columns of a frame with W = ``n_wheels`` wheels."""
-    return sum(record_columns(n_wheels).values())
+def n_record_columns(n_wheels: int, n_bodies: int = 1) -> int:
+    """The record columns of a frame with W = ``n_wheels`` wheels and ``n_bodies`` bodies."""
+    return sum(record_columns(n_wheels, n_bodies).values())
 
 
 @dataclass(frozen=True)
@@ -80,6 +88,12 @@ class KernelSpec:
     branch_free: bool
     heightmap: bool
     pure_heightmap: bool
+    #: several bodies: their number N (groups W..W+N-1), the body (0..N-1) of each wheel and
+    #: of each contact point (empty: all the first's), each joint's (type, body a, body b)
+    n_bodies: int = 1
+    wheel_host: tuple = ()
+    contact_host: tuple = ()
+    joints: tuple = ()
 
 
 @ti.data_oriented
@@ -88,9 +102,9 @@ class FrameBuffers:
     columns)`` L-vectors (a batch writes its own packs), columns in the order and widths of
     :func:`record_columns` (first columns: :func:`first_columns`)."""
 
-    def __init__(self, lanes, dtype, frames: int, n_wheels: int):
+    def __init__(self, lanes, dtype, frames: int, n_wheels: int, n_bodies: int = 1):
         self.frames = int(frames)
-        self.rec = ti.Vector.field(lanes.L, dtype, (self.frames, lanes.capacity, n_record_columns(n_wheels)))
+        self.rec = ti.Vector.field(lanes.L, dtype, (self.frames, lanes.capacity, n_record_columns(n_wheels, n_bodies)))
 
 
 #: what the kernel reads and writes, by name (a compile-time bundle the stages take as ``d``):
@@ -100,7 +114,7 @@ Data = namedtuple("Data", "m s c sp tf rec")
 
 
 @ti.data_oriented
-class StepKernel(Stages, CoupledWheels):
+class StepKernel(Stages, CoupledWheels, LinkedBodies):
     """The fused step and its helper kernels (lane form), over the fields it is given.
 
     ``spec``: :class:`KernelSpec`; ``ground``: the ground's generated module
@@ -122,8 +136,11 @@ class StepKernel(Stages, CoupledWheels):
         self.n_rim, self.fast = spec.n_rim, spec.fast
         #: the wheel count W and the body's group index (W): compile-time constants
         self.n_wheels = self.body = spec.n_wheels
+        #: the bodies (groups W..W+N-1) and joints (linked.py): compile-time constants
+        self.n_bodies, self.n_joints = spec.n_bodies, len(spec.joints)
         #: each record's first column (a named tuple: compile-time constants in the kernel)
-        self.col = namedtuple("Columns", list(record_columns(1)))(**first_columns(spec.n_wheels))
+        self.col = namedtuple("Columns", list(record_columns(1, spec.n_bodies)))(
+            **first_columns(spec.n_wheels, spec.n_bodies))
         self._split_rotation, self._implicit_spokes = spec.split_rotation, spec.implicit_spokes
         self._implicit_friction = spec.implicit_friction
         self._branch_free, self._heightmap, self._pure_heightmap = spec.branch_free, spec.heightmap, spec.pure_heightmap
@@ -192,31 +209,47 @@ class StepKernel(Stages, CoupledWheels):
                             # 1. the steering angle follows its command, rate-limited
                             steer = ti.select(alive, update_steer_angle(steer, cmd.steer, m.max_steer_angle[pk],
                                                                         m.steer_rate[pk], dt), steer)
-                            # 2. rotate the body (split rotation: the first half, with the old
-                            # angular velocity); the wheels rotate in stage 4
-                            Rb_new = rotate_group(Rb, wb, dt * ti.static(0.5 if self._split_rotation else 1.0), fast)
-                            # 3. gravity and the ground on the body's own points (a flipped car lands on them)
-                            push = self._body_contacts(d, pk, q, xb, vb, wb, Rb_new, steer, zero)
-                            # 4. each wheel: rotate, spokes, ground, drive and brake, integrate;
-                            # what its spokes and motor put on the body added to the push
-                            ok = alive
-                            if ti.static(self._implicit_spokes):
-                                # the spoke dashpots implicit, wheels and body together (coupled.py)
-                                push, ok = self._coupled_wheels(d, pk, q, dt, xb, vb, wb, Rb_new, alive, steer,
-                                                                cmd.throttle, cmd.brake, push, ok, vmax2)
+                            if ti.static(self.n_bodies > 1):
+                                # 2.-6. several bodies joined by joints (linked.py): every body's
+                                # state in State, the main one's registers stored and reloaded
+                                store_rows(s.x, I, xb)
+                                store_rows(s.v, I, vb)
+                                store_rows(s.L, I, Lb)
+                                store_rows(s.omega, I, wb)
+                                store_rows(s.R, I, Rb)
+                                ok, deepest = self._linked_bodies(d, pk, q, dt, alive, steer, cmd.throttle, cmd.brake,
+                                                                  vmax2)
+                                xb, vb = load_rows(s.x, I, 3), load_rows(s.v, I, 3)
+                                Lb, wb, Rb = load_rows(s.L, I, 3), load_rows(s.omega, I, 3), load_rows(s.R, I, 9)
+                                div_step = ti.select(alive & ~ok, step + 1, div_step)
+                                pen = ti.select(alive, ti.max(pen, deepest), pen)
+                                alive = ok
                             else:
-                                push, ok = self._explicit_wheels(d, pk, q, dt, xb, vb, wb, Rb_new, alive, steer,
-                                                                 cmd.throttle, cmd.brake, push, ok, vmax2)
-                            # 5. integrate the body (split rotation: the second half of the rotation)
-                            body = self._integrate_body(d, pk, dt, xb, vb, Lb, Rb_new, push)
-                            xb, vb = select_rows(alive, body.x, xb), select_rows(alive, body.v, vb)
-                            Lb, wb = select_rows(alive, body.L, Lb), select_rows(alive, body.omega, wb)
-                            Rb = select_rows(alive, body.R, Rb)
-                            # 6. divergence: a non-finite or runaway velocity freezes the vehicle
-                            ok = ok & (dot(body.v, body.v) < vmax2)
-                            div_step = ti.select(alive & ~ok, step + 1, div_step)
-                            pen = ti.select(alive, ti.max(pen, push.deepest), pen)
-                            alive = ok
+                                # 2. rotate the body (split rotation: the first half, with the old
+                                # angular velocity); the wheels rotate in stage 4
+                                Rb_new = rotate_group(Rb, wb, dt * ti.static(0.5 if self._split_rotation else 1.0), fast)
+                                # 3. gravity and the ground on the body's own points (a flipped car lands on them)
+                                push = self._body_contacts(d, pk, q, xb, vb, wb, Rb_new, steer, zero)
+                                # 4. each wheel: rotate, spokes, ground, drive and brake, integrate;
+                                # what its spokes and motor put on the body added to the push
+                                ok = alive
+                                if ti.static(self._implicit_spokes):
+                                    # the spoke dashpots implicit, wheels and body together (coupled.py)
+                                    push, ok = self._coupled_wheels(d, pk, q, dt, xb, vb, wb, Rb_new, alive, steer,
+                                                                    cmd.throttle, cmd.brake, push, ok, vmax2)
+                                else:
+                                    push, ok = self._explicit_wheels(d, pk, q, dt, xb, vb, wb, Rb_new, alive, steer,
+                                                                     cmd.throttle, cmd.brake, push, ok, vmax2)
+                                # 5. integrate the body (split rotation: the second half of the rotation)
+                                body = self._integrate_body(d, pk, dt, xb, vb, Lb, Rb_new, push, ti.static(self.body))
+                                xb, vb = select_rows(alive, body.x, xb), select_rows(alive, body.v, vb)
+                                Lb, wb = select_rows(alive, body.L, Lb), select_rows(alive, body.omega, wb)
+                                Rb = select_rows(alive, body.R, Rb)
+                                # 6. divergence: a non-finite or runaway velocity freezes the vehicle
+                                ok = ok & (dot(body.v, body.v) < vmax2)
+                                div_step = ti.select(alive & ~ok, step + 1, div_step)
+                                pen = ti.select(alive, ti.max(pen, push.deepest), pen)
+                                alive = ok
                         step += 1
                     if f < n_frames - 1 or close_last != 0:
                         # end of frame: remove round-off drift of the orientations, record it
@@ -225,6 +258,9 @@ class StepKernel(Stages, CoupledWheels):
                         for w in range(self.n_wheels):
                             Rw = load_rows(s.R, (pk, w), 9)
                             store_rows(s.R, (pk, w), select_rows(alive, orthonormalize(Rw), Rw))
+                        for j in range(1, self.n_bodies):           # the other bodies (several bodies only)
+                            Rj = load_rows(s.R, (pk, self.body + j), 9)
+                            store_rows(s.R, (pk, self.body + j), select_rows(alive, orthonormalize(Rj), Rj))
                         nan3 = vec3(nan, nan, nan)
                         out = ti.static(d.rec)
                         col = ti.static(self.col)
@@ -232,12 +268,24 @@ class StepKernel(Stages, CoupledWheels):
                         store_cols(out, (f, pk), col.body_vel, select_rows(alive, vb, nan3))
                         store_cols(out, (f, pk), col.body_omega, select_rows(alive, wb, nan3))
                         store_cols(out, (f, pk), col.body_R, select_rows(alive, Rb, Rb * ti.math.nan))
+                        if ti.static(self.n_bodies > 1):
+                            store_rows(s.R, I, Rb)
                         for w in range(self.n_wheels):
-                            axis = matvec(Rb, self._axle_geometry(d, pk, w, steer).axis)
+                            Rh = Rb                              # the orientation of the wheel's body
+                            if ti.static(self.n_bodies > 1):
+                                Rh = load_rows(s.R, (pk, self._host(w)), 9)
+                            axis = matvec(Rh, self._axle_geometry(d, pk, w, steer).axis)
                             out[f, pk, col.wheel_spin + w] = ti.select(
                                 alive, dot(load_rows(s.omega, (pk, w), 3), axis), nan)
                             out[f, pk, col.wheel_normal_force + w] = ti.select(
                                 alive, s.wheel_normal_force[pk, w], nan)
+                        if ti.static(self.n_bodies > 1):
+                            for j in ti.static(range(1, self.n_bodies)):
+                                G = ti.static(self.body + j)
+                                store_cols(out, (f, pk), col.link_com + 3 * (j - 1),
+                                           select_rows(alive, load_rows(s.x, (pk, G), 3), nan3))
+                                Rj = load_rows(s.R, (pk, G), 9)
+                                store_cols(out, (f, pk), col.link_R + 9 * (j - 1), select_rows(alive, Rj, Rj * ti.math.nan))
                 store_rows(s.x, I, xb)
                 store_rows(s.v, I, vb)
                 store_rows(s.L, I, Lb)
@@ -250,8 +298,8 @@ class StepKernel(Stages, CoupledWheels):
 
     @ti.kernel
     def write_points(self, p0: ti.i32, n_packs: ti.i32):
-        """State.X <- world positions of every point of packs ``[p0, p0 + n_packs)`` (for
-        recording and rendering).
+        """State.X <- world positions of every point of packs ``[p0, p0 + n_packs)`` and of
+        the joints' points (for recording and rendering).
         # Model: rim_offset, axle geometry; Data in: State x, R, steer_angle; Data out: State X"""
         d = ti.static(self.d)
         m, s = d.m, d.s
@@ -263,9 +311,19 @@ class StepKernel(Stages, CoupledWheels):
         for p, w in ti.ndrange(n_packs, self.n_wheels):
             pk = p0 + p
             geo = self._axle_geometry(d, pk, w, s.steer_angle[pk])
-            xb, Rb = load_rows(s.x, (pk, self.body), 3), load_rows(s.R, (pk, self.body), 9)
+            G = self._host(w)
+            xb, Rb = load_rows(s.x, (pk, G), 3), load_rows(s.R, (pk, G), 9)
             store_rows(s.X, (pk, self.n_wheels * self.n_rim + 2 * w), xb + matvec(Rb, geo.a0))
             store_rows(s.X, (pk, self.n_wheels * self.n_rim + 2 * w + 1), xb + matvec(Rb, geo.a1))
+        if ti.static(self.n_joints > 0):
+            for p, k in ti.ndrange(n_packs, self.n_joints):
+                pk = p0 + p
+                Ga, Gb = self._joint_groups(k)
+                base = self.n_wheels * (self.n_rim + 2) + 2 * k
+                store_rows(s.X, (pk, base), load_rows(s.x, (pk, Ga), 3) + matvec(
+                    load_rows(s.R, (pk, Ga), 9), load_rows(m.joint_anchor, (pk, k, 0), 3)))
+                store_rows(s.X, (pk, base + 1), load_rows(s.x, (pk, Gb), 3) + matvec(
+                    load_rows(s.R, (pk, Gb), 9), load_rows(m.joint_anchor, (pk, k, 1), 3)))
 
     @ti.kernel
     def _copy_records(self, k: ti.i32, p0: ti.i32, out: ti.types.ndarray()):
@@ -280,7 +338,7 @@ class StepKernel(Stages, CoupledWheels):
         """Records of the last launch's k frames of the batch at ``lanes`` (its packs), batch
         axis second: (k, B, ...)."""
         dt = np.float32 if self.dtype == ti.f32 else np.float64
-        widths = record_columns(self.n_wheels)
+        widths = record_columns(self.n_wheels, self.n_bodies)
         buf = np.empty((k, lanes.n_packs, sum(widths.values()), lanes.L), dtype=dt)
         self._copy_records(k, lanes.p0, buf)
         out, c0 = {}, 0
@@ -288,4 +346,7 @@ class StepKernel(Stages, CoupledWheels):
             out[name] = lanes.unpack(buf[:, :, c0:c0 + width], 1)
             c0 += width
         out["body_R"] = out["body_R"].reshape(k, lanes.n_vehicles, 3, 3)
+        if self.n_bodies > 1:
+            out["link_com"] = out["link_com"].reshape(k, lanes.n_vehicles, self.n_bodies - 1, 3)
+            out["link_R"] = out["link_R"].reshape(k, lanes.n_vehicles, self.n_bodies - 1, 3, 3)
         return out

@@ -16,7 +16,8 @@ class Records:
     ``body_R (F, B, 3, 3)`` (orientation, body frame -> world), ``body_omega (F, B, 3)``
     (angular velocity, world), ``wheel_normal_force (F, B, W)`` (ground normal force on
     each wheel's rim points at the frame's last step, N; a wheel is in contact where it is
-    > 0) and, when recorded, ``points (F, B, n_points, 3)``. Frames of a diverged vehicle
+    > 0), for a vehicle of N > 1 bodies the other bodies' poses ``link_com (F, B, N - 1, 3)``
+    and ``link_R (F, B, N - 1, 3, 3)``, and, when recorded, ``points (F, B, n_points, 3)``. Frames of a diverged vehicle
     after its divergence are NaN.
     """
 
@@ -29,14 +30,17 @@ class Records:
     def start(cls, sim, points: bool) -> "Records":
         rec = cls(dt_frame=sim.steps_per_frame * sim.dt, t0=sim.time)
         st = sim.body_state()
-        W = sim.batch.n_wheels                   # the body's group
+        W, N = sim.batch.n_wheels, sim.batch.n_bodies    # the body's group; the bodies
         R = st["R"][:, W]
-        axis = np.einsum("bij,bwj->bwi", R, sim.batch.axle_axis)
+        axis = np.einsum("bwij,bwj->bwi", st["R"][:, W + sim.batch.hosts()], sim.batch.axle_axis)
         spin = np.einsum("bwi,bwi->bw", st["omega"][:, :W], axis)
         rec.parts = {"body_com": [st["x"][None, :, W]], "body_vel": [st["v"][None, :, W]],
                      "wheel_spin": [spin[None]], "body_R": [R[None]],
                      "body_omega": [st["omega"][None, :, W]],
                      "wheel_normal_force": [st["wheel_normal_force"][None]]}
+        if N > 1:
+            rec.parts["link_com"] = [st["x"][None, :, W + 1:]]
+            rec.parts["link_R"] = [st["R"][None, :, W + 1:]]
         if points:
             rec.parts["points"] = [sim.points()[None]]
         return rec

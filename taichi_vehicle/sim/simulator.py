@@ -130,7 +130,8 @@ class Simulator:
             # but getting h is not, and the contact of every point cost them 0.45 of the
             # expression cosine's rate against 0.73 with the branch (docs/TERRAIN.md)
             branch_free=bool(g.CHEAP_GRADIENT and lanes.L > 1 and not heightmap),
-            heightmap=heightmap, pure_heightmap=heightmap and scene.ground_expr.pure_heightmap)
+            heightmap=heightmap, pure_heightmap=heightmap and scene.ground_expr.pure_heightmap,
+            **self._topology(self.batch))
         # the kernel's loop iterations per pack: at least 16 blocks of 512 (StepKernel.advance)
         self._spread = int(min(512, max(1, -(-16 * 512 // lanes.n_packs))))
         # the fields and the compiled kernel: shared by every Simulator of this kind in the
@@ -161,12 +162,23 @@ class Simulator:
         # loop unrolled), for the Vulkan launch limit; None: no limit
         W = self.n_wheels
         C = self.batch.n_contacts
-        self._step_loops = 1 + (W + 1) + (W + 1) + W * (self.n_rim + 1) + W + (C + 1 if C else 0)
+        N = self.spec.n_bodies
+        self._step_loops = (1 + (W + 1) + (W + 1) + W * (self.n_rim + 1) + W + (C + 1 if C else 0)
+                            + (3 * (N + 1) + W + 1 if N > 1 else 0))
         self._frame_loops = 2 * W + 4
         vulkan = ti.lang.impl.current_cfg().arch == ti.vulkan
         self._max_steps = ((_VULKAN_LOOP_BUDGET - self._frame_loops) // self._step_loops
                            if vulkan else None)
         self.launch_seconds = 0.25  # target wall time of one launch (Ctrl-C acts between launches)
+
+    @staticmethod
+    def _topology(b: Batch) -> dict:
+        """The KernelSpec's topology beyond the wheel and contact counts (the paper's car's: the
+        defaults, so its kernel is that of one body)."""
+        if b.n_bodies == 1 and not b.contact_hosts().any():
+            return {}
+        n, wheels, contacts, joints = b.topology()
+        return {"n_bodies": n, "wheel_host": wheels, "contact_host": contacts, "joints": joints}
 
     def _make_pool(self, g, lanes: Lanes) -> Pool:
         """The fields of this Simulator's kind for ``lanes.capacity`` packs, empty, and the
@@ -179,10 +191,11 @@ class Simulator:
                             if self.spec.implicit_spokes else None)}
         # a ground calling heightmap(x, y): the batch's terrains in fields (private pools only)
         terrain = TerrainField(b.terrain, b.terrain_index, fp, lanes) if self.spec.heightmap else None
-        bytes_per_frame = lanes.capacity * lanes.L * n_record_columns(self.n_wheels) * np.dtype(np.float64).itemsize
+        N = self.spec.n_bodies
+        bytes_per_frame = lanes.capacity * lanes.L * n_record_columns(self.n_wheels, N) * np.dtype(np.float64).itemsize
         frames = int(max(1, min(4096, _RECORD_BYTES // bytes_per_frame)))
         kernel = StepKernel(self.spec, g, lanes, fp, parts["model"], parts["state"], parts["control"],
-                            FrameBuffers(lanes, fp, frames, self.n_wheels), parts["spokes"], terrain)
+                            FrameBuffers(lanes, fp, frames, self.n_wheels, N), parts["spokes"], terrain)
         return Pool(lanes, parts, kernel, frames, terrain)
 
     # ------------------------------------------------------------------ host API
@@ -257,7 +270,9 @@ class Simulator:
         """Run ``n_frames`` frames of ``substeps`` steps (default: the scene's frame
         interval); return the frames' records as arrays batch axis second:
         ``body_com (F, B, 3)``, ``body_vel (F, B, 3)``, ``wheel_spin (F, B, W)``,
-        ``body_R (F, B, 3, 3)``, ``body_omega (F, B, 3)``, ``wheel_normal_force (F, B, W)``.
+        ``body_R (F, B, 3, 3)``, ``body_omega (F, B, 3)``, ``wheel_normal_force (F, B, W)``;
+        a vehicle of N > 1 bodies also ``link_com (F, B, N - 1, 3)`` and ``link_R (F, B, N - 1,
+        3, 3)``, the other bodies' poses.
 
         Launches last about ``launch_seconds`` each (from the measured rate), so Ctrl-C
         acts soon: a frame longer than that is split over several launches. How frames
@@ -265,7 +280,7 @@ class Simulator:
         substeps = self.steps_per_frame if substeps is None else int(substeps)
         if n_frames < 0 or substeps < 1:
             raise ValueError(f"advance: n_frames = {n_frames} must be >= 0 and substeps = {substeps} >= 1")
-        widths = record_columns(self.n_wheels)
+        widths = record_columns(self.n_wheels, self.spec.n_bodies)
         out = {key: [] for key in widths}
         done = 0
         while done < n_frames:
@@ -280,8 +295,9 @@ class Simulator:
                 out[key].append(arr)
             done += k
         B = self.n_vehicles
-        return {key: (np.concatenate(v) if v else
-                      np.zeros((0, B, 3, 3) if key == "body_R" else (0, B, widths[key])))
+        N1 = self.spec.n_bodies - 1
+        empty = {"body_R": (0, B, 3, 3), "link_com": (0, B, N1, 3), "link_R": (0, B, N1, 3, 3)}
+        return {key: (np.concatenate(v) if v else np.zeros(empty.get(key, (0, B, widths[key]))))
                 for key, v in out.items()}
 
     def step(self, n_steps: int = 1) -> None:
@@ -305,7 +321,7 @@ class Simulator:
         that time, the frames done so far being in the records."""
         n_frames = self.scene.n_frames if n_frames is None else _count(n_frames, "run: n_frames")
         if records is None:
-            check_records_memory(n_frames + 1, self.n_vehicles, self.batch.n_points if points else 0,
+            check_records_memory(n_frames + 1, self.n_vehicles, self.batch.n_drawn if points else 0,
                                  f"{self.scene.source}: ", self.n_wheels)
         rec = records if records is not None else Records.start(self, points)
         chunk = 1 if points else (chunk_frames or self.max_chunk)
@@ -322,7 +338,8 @@ class Simulator:
         return rec
 
     def points(self) -> np.ndarray:
-        """(B, n_points, 3) world positions of every point now."""
+        """(B, n_drawn, 3) world positions of every point now (the rim points, the axle points,
+        then each joint's point on its two bodies: ``Batch.n_drawn``)."""
         self.lanes.acquire()
         self.kernel.write_points(self.lanes.p0, self.lanes.n_packs)
         return self.state.points()
@@ -342,9 +359,10 @@ class Simulator:
         if (scene["ground.H"] != self.scene["ground.H"] or scene["vehicle.rim_points"] != self.n_rim
                 or scene["run.precision"] != self.scene["run.precision"]
                 or scene["run.integrator"] != self.integrator or scene.n_wheels != self.n_wheels
-                or scene.n_contacts != self.batch.n_contacts):
+                or scene.n_contacts != self.batch.n_contacts
+                or scene.topology != self.scene.topology):
             raise SceneError("reload: ground.H, vehicle.rim_points, run.precision, run.integrator and the "
-                             "vehicle's wheel count cannot change")
+                             "vehicle's topology (wheels, bodies, joints, contact points) cannot change")
         check_dt_resolves(float(scene["run.dt"]), self.dtype, scene.source)
         batch = build_batch(scene, self.n_vehicles, per_vehicle)
         check_positions_resolve(batch.x, float(scene["run.dt"]), self.dtype, scene.source, far_keys(scene))

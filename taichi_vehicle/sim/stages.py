@@ -104,8 +104,9 @@ class Stages:
         return self.Axle(a0=a0, a1=a1, axis=ax)
 
     @ti.func
-    def _wheel_forces(self, d: ti.template(), pk, q, w, dt, xb, vb, wb, Rb, steer, throttle, brake):
-        """Stage 4 for wheel ``w`` up to its integration: its :class:`WheelForces`."""
+    def _wheel_forces(self, d: ti.template(), pk, q, w, dt, xb, vb, wb, Rb, steer, throttle, brake, G):
+        """Stage 4 for wheel ``w`` up to its integration: its :class:`WheelForces`; ``xb``,
+        ``vb``, ``wb``, ``Rb`` the state of the body it hangs on, group ``G``."""
         m, s, c = d.m, d.s, d.c
         fast = ti.static(self.fast)
         I = (pk, w)
@@ -168,7 +169,7 @@ class Stages:
             Tw += tf
         if (limit > 0.0).any():
             aw = matTvec(Rw, axis)                    # the axle in the wheel's frame
-            k_inv = dot(aw, matvec(inv_Iw, aw)) + dot(axb, matvec(load_rows(m.inv_inertia, (pk, self.body), 9), axb))
+            k_inv = dot(aw, matvec(inv_Iw, aw)) + dot(axb, matvec(load_rows(m.inv_inertia, (pk, G), 9), axb))
             dw_other = dot(axis, matvec(Rw, matvec(inv_Iw, matTvec(Rw, Tw)))) * dt
             brk = brake_torque(stopping_torque(w_rel, dw_other, 1.0 / k_inv, dt), tau, limit)
             tau += brk
@@ -248,7 +249,7 @@ class Stages:
         ``ok`` false in lanes whose wheel ran away (or is NaN)."""
         Fb, Tb, deepest = push.F, push.T, push.deepest
         for w in range(self.n_wheels):
-            wf = self._wheel_forces(d, pk, q, w, dt, xb, vb, wb, Rb, steer, throttle, brake)
+            wf = self._wheel_forces(d, pk, q, w, dt, xb, vb, wb, Rb, steer, throttle, brake, ti.static(self.body))
             v2 = self._integrate_wheel(d, pk, w, dt, wf.F, wf.T, wf.R, alive, wf.fn)
             deepest = ti.max(deepest, wf.deepest)
             Fb += wf.Fs
@@ -257,13 +258,13 @@ class Stages:
         return self.Push(F=Fb, T=Tb, deepest=deepest), ok
 
     @ti.func
-    def _integrate_body(self, d: ti.template(), pk, dt, xb, vb, Lb, Rb, push):
-        """Stage 5: the body's new :class:`Group` state under the push, from orientation
-        ``Rb`` (rotated by stage 2; split rotation: the second half, with the new angular
-        velocity)."""
+    def _integrate_body(self, d: ti.template(), pk, dt, xb, vb, Lb, Rb, push, G):
+        """Stage 5: the new :class:`Group` state of body group ``G`` under the push, from
+        orientation ``Rb`` (rotated by stage 2; split rotation: the second half, with the new
+        angular velocity)."""
         m = d.m
-        inv_I = load_rows(m.inv_inertia, (pk, self.body), 9)
-        xn, vn, ln = integrate_group(xb, vb, Lb, push.F, push.T, m.inv_mass[pk, self.body], dt)
+        inv_I = load_rows(m.inv_inertia, (pk, G), 9)
+        xn, vn, ln = integrate_group(xb, vb, Lb, push.F, push.T, m.inv_mass[pk, G], dt)
         Rn = Rb
         if ti.static(self._split_rotation):
             Rn = rotate_group(Rb, angular_velocity(Rb, inv_I, ln), 0.5 * dt, ti.static(self.fast))

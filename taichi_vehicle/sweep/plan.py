@@ -51,7 +51,7 @@ def compile_key(scene: Scene) -> tuple:
     """What a compiled Simulator is fixed to (see ``Simulator.reload``): vehicles of another
     topology (wheel count) run as another batch."""
     return (scene["ground.H"], tuple(scene.values["ground"]["params"]), scene["vehicle.rim_points"],
-            scene["run.precision"], scene["run.integrator"], scene.n_wheels, scene.n_contacts)
+            scene["run.precision"], scene["run.integrator"], scene.n_wheels, scene.n_contacts, scene.topology)
 
 
 @dataclass
