@@ -27,7 +27,8 @@ def test_every_bundled_scene_runs_a_few_frames(name, tmp_path):
     assert d["t"].shape == (F,) and d["body_com"].shape == (F, 2, 3)
     W = sc.n_wheels                                 # 4 for the paper's car
     assert d["body_vel"].shape == (F, 2, 3) and d["wheel_spin"].shape == (F, 2, W)
-    assert d["points"].shape == (F, 2, W * (sc["vehicle.rim_points"] + 2), 3)
+    J = len(sc.vehicle.joints) if sc.vehicle else 0  # each joint's point is drawn twice (its two bodies)
+    assert d["points"].shape == (F, 2, W * (sc["vehicle.rim_points"] + 2) + 2 * J, 3)
     assert int(d["n_wheels"]) == W and d["wheel_centres"].shape == (W, 3)
     assert d["status"].tolist() == [0, 0]
     s = json.loads((tmp_path / "summary.json").read_text())

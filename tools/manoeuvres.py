@@ -5,8 +5,12 @@
 braking: stopping distance against v^2 / (2 mu g); truck_braking: the same for the three-axle
 truck (docs/VEHICLES.md); circle: the rear axle's path radius against L / tan(delta), also at
 higher speeds (motor limit 2 and 4 rad/s); trike_circle: the same for the trike;
-step_steer: yaw rate against time; park_on_slope: creep in 5 s. Writes each scene's run
-folder (speed.png, path.png) and docs/img/circle_path.png, docs/img/step_steer_yaw.png.
+step_steer: yaw rate against time; park_on_slope: creep in 5 s; trailer_circle: the car with
+a trailer on a circle, the trailer axle's radius against sqrt(R_h^2 - L_t^2);
+trailer_lane_change: the trailer's yaw against the car's (peak ratio, overshoot past the final
+heading); step_climb: the sweep of step height x vehicle (car4, rover6), climbed or not, as a
+phase diagram. Writes each scene's run folder (speed.png, path.png) and docs/img/circle_path.png,
+docs/img/step_steer_yaw.png, docs/img/trailer_lane_change_yaw.png, docs/img/step_climb_phase.png.
 """
 
 from __future__ import annotations
@@ -75,7 +79,88 @@ def trike_circle(runs: Path) -> dict:
     return {"radius": r, "theory": float(theory), "ratio": r / theory}
 
 
-ALL = ("braking", "truck_braking", "circle", "trike_circle", "step_steer", "park_on_slope")
+def trailer_circle(runs: Path) -> dict:
+    """The trailer axle's steady circle against sqrt(R_h^2 - L_t^2) (after 15 s)."""
+    import taichi_vehicle as tv
+    from taichi_vehicle.model.build import build_batch
+    d = run("trailer_circle", runs)
+    b = build_batch(tv.load_scene("trailer_circle"), 1)
+    hitch = d["body_com"][:, 0] + np.einsum("fij,j->fi", d["body_R"][:, 0], b.joint_anchor[0, 0, 0])
+    axle_local = b.kingpin[0, 4:].mean(axis=0)            # the trailer's wheel centres from its COM
+    axle = d["link_com"][:, 0, 0] + np.einsum("fij,j->fi", d["link_R"][:, 0, 0], axle_local)
+    steady = d["t"] > 15.0
+    r_h, r_t = circle_radius(hitch[steady, :2]), circle_radius(axle[steady, :2])
+    L_t = float(np.linalg.norm(b.joint_anchor[0, 0, 1] - axle_local))
+    theory = float(np.sqrt(r_h ** 2 - L_t ** 2))
+    print(f"trailer_circle: hitch radius {r_h:.4f} m, trailer axle {r_t:.4f} m, sqrt(R_h^2 - L_t^2) = "
+          f"{theory:.4f} m (L_t = {L_t:.2f} m; ratio {r_t / theory:.4f}); {d['_wall']:.1f} s")
+    return {"hitch_radius": r_h, "trailer_radius": r_t, "theory": theory, "ratio": r_t / theory}
+
+
+def _yaw(R: np.ndarray) -> np.ndarray:
+    return np.degrees(np.unwrap(np.arctan2(R[..., 1, 0], R[..., 0, 0])))
+
+
+def trailer_lane_change(runs: Path, img: Path) -> dict:
+    """The car's and the trailer's yaw through a lane change: their peaks, the trailer's peak
+    over the car's (yaw amplification) and its delay, and the trailer's overshoot: its largest
+    yaw the other way after its peak, as a fraction of the peak."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    d = run("trailer_lane_change", runs)
+    t, car, trailer = d["t"], _yaw(d["body_R"][:, 0]), _yaw(d["link_R"][:, 0, 0])
+    ic, it = int(np.argmax(np.abs(car))), int(np.argmax(np.abs(trailer)))
+    sign = np.sign(trailer[it])
+    over = float(max(0.0, -(sign * trailer[it:]).min()))
+    res = {"car_peak_deg": float(car[ic]), "trailer_peak_deg": float(trailer[it]),
+           "amplification": float(abs(trailer[it] / car[ic])), "delay_s": float(t[it] - t[ic]),
+           "trailer_overshoot_deg": over, "overshoot_fraction": over / float(abs(trailer[it])),
+           "speed": float(np.linalg.norm(d["body_vel"][t > 5.0, 0], axis=-1).mean())}
+    print(f"trailer lane change at {res['speed']:.2f} m/s: car yaw peak {car[ic]:.2f} deg, trailer {trailer[it]:.2f} "
+          f"deg ({res['amplification']:.2f} of the car's, {res['delay_s']:.2f} s later); the trailer overshoots "
+          f"by {over:.2f} deg the other way ({res['overshoot_fraction']:.0%} of its peak); {d['_wall']:.1f} s")
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+    ax.plot(t, car, lw=1, label="car")
+    ax.plot(t, trailer, lw=1, label="trailer")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("yaw (deg)")
+    ax.set_title(f"trailer_lane_change: yaw at {res['speed']:.1f} m/s")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(img / "trailer_lane_change_yaw.png")
+    plt.close(fig)
+    return res
+
+
+def step_climb(runs: Path, img: Path) -> dict:
+    """The sweep of step height x vehicle: the highest step each vehicle climbed."""
+    import csv
+    import shutil
+    out = runs / "step_climb"
+    t = time.perf_counter()
+    args = [sys.executable, "-m", "taichi_vehicle", "sweep", "step_climb", "--vary", "ground.params.h=0.05:0.6:12",
+            "--vary", "vehicle.file=car4,rover6", "--cross-x", "4.0", "--metric", "crossed", "--out", str(out),
+            "--quiet"]
+    r = subprocess.run(args, capture_output=True, text=True, cwd=ROOT)
+    if r.returncode != 0:
+        raise SystemExit(r.stderr)
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    best = {}
+    for row in rows:
+        v, h, ok = Path(row["vehicle.file"]).stem, float(row["ground.params.h"]), row["crossed"] in ("1", "True")
+        best.setdefault(v, 0.0)
+        if ok:
+            best[v] = max(best[v], h)
+    shutil.copy(out / "phase.png", img / "step_climb_phase.png")
+    print("step_climb: highest step climbed (of 0.05 to 0.6 m in 0.05 m, wheels of radius 0.5 m): "
+          + ", ".join(f"{v} {h:.2f} m" for v, h in sorted(best.items())) + f"; {time.perf_counter() - t:.1f} s")
+    return best
+
+
+ALL = ("braking", "truck_braking", "circle", "trike_circle", "step_steer", "park_on_slope", "trailer_circle",
+       "trailer_lane_change", "step_climb")
 
 
 def main(argv=None) -> int:
@@ -104,6 +189,12 @@ def main(argv=None) -> int:
         res["step_steer"] = step_steer(runs, img)
     if "park_on_slope" in only:
         res["park_on_slope"] = park_on_slope(runs)
+    if "trailer_circle" in only:
+        res["trailer_circle"] = trailer_circle(runs)
+    if "trailer_lane_change" in only:
+        res["trailer_lane_change"] = trailer_lane_change(runs, img)
+    if "step_climb" in only:
+        res["step_climb"] = step_climb(runs, img)
     print(json.dumps(res))
     return 0
 
