@@ -31,7 +31,8 @@ def energy(sim, gravity=True):
     sp = b.springs()
     d = np.linalg.norm(X[:, sp[:, 0]] - X[:, sp[:, 1]], axis=-1)
     rest = b.spring_rest.reshape(b.n_vehicles, -1)
-    e_spring = 0.5 * b.spring_stiffness * ((d - rest) ** 2).sum(1)
+    S = np.repeat(b.spring_stiffness, 2 * b.n_rim, axis=1)       # each spring's: its wheel's S
+    e_spring = 0.5 * (S * (d - rest) ** 2).sum(1)
     pot = (M * st["x"][..., 2]).sum(1) * b.gravity if gravity else 0.0
     return kin + e_spring + pot
 

@@ -230,3 +230,69 @@ def test_a_sweep_over_vehicle_files_runs_each_wheel_count_as_its_own_batch(tmp_p
     assert sorted({r["vehicle.file"] for r in rows}) == ["car4", "trike"] and len(rows) == 4
     assert all(r["diverged"] == "0" for r in rows)
 
+
+
+# ---------------------------------------------------------------- per-wheel spokes, steering axes
+CAR4 = (Path(__file__).resolve().parent.parent / "scenes" / "vehicles" / "car4.toml").read_text()
+
+
+def _car4_with(front: str = "", rear: str = "") -> str:
+    """car4.toml with lines added to its front wheels' and its rear wheels' tables."""
+    out = []
+    for block in CAR4.split("[[wheel]]"):
+        if "steer = 1.0" in block:
+            block = block.rstrip("\n") + "\n" + front + "\n"
+        elif "driven = 1.0" in block:
+            block = block.rstrip("\n") + "\n" + rear + "\n"
+        out.append(block)
+    return "[[wheel]]".join(out)
+
+
+def test_each_wheel_has_its_own_spokes_in_the_kernel_and_the_reference(f64, tmp_path):
+    p = _write(tmp_path, _car4_with(rear="spring_stiffness = 60.0\nspring_damping = 0.5"), "stiff.toml")
+    sc = scene("cosine_wave", vehicle__file=str(p), initial__wheel_spin=6.0, run__duration=0.2)
+    pv = {"vehicle.wheel.0.spring_stiffness": np.array([20.0, 35.0])}
+    b = build_batch(sc, 2, pv)
+    assert b.spring_stiffness.tolist() == [[20.0, 20.0, 60.0, 60.0], [35.0, 20.0, 60.0, 60.0]]
+    assert b.spring_damping[:, 2:].tolist() == [[0.5, 0.5]] * 2 and (b.spring_damping[:, :2] == 0.0).all()
+    sim, ref = tv.Simulator(sc, n_vehicles=2, per_vehicle=pv), NumpyReference(sc, b, stick_speed=0.1)
+    for _ in range(4):
+        sim.step(500)
+        ref.step(500)
+    assert (ref.first_stick_step < 0).all()
+    for k in ("x", "v", "L"):
+        scale = np.abs(ref.body_state()[k]).max()
+        assert np.abs(sim.body_state()[k] - ref.body_state()[k]).max() <= 1e-9 * scale, k
+
+
+def test_a_wheel_turns_about_its_kingpin_and_caster_axis(f64, tmp_path):
+    """Front wheels with caster 10 deg and kingpin inclination 8 deg, steered: their axle ends
+    turn about the tilted axis through the wheel centre (Rodrigues), so a steered wheel
+    cambers; with the axes vertical (the same file without the angles) it does not."""
+    from taichi_vehicle.sim.observe import wheel_angles
+    p = _write(tmp_path, _car4_with(front="caster_angle = 10.0\nkingpin_angle = 8.0"), "caster.toml")
+    sc = scene("plain_ground", vehicle__file=str(p), control__steer=0.8, run__duration=0.2)
+    b = build_batch(sc, 1)
+    k = b.steer_axis[0, 1]                                   # the front left wheel's axis
+    assert k == pytest.approx(np.array([-np.tan(np.radians(10)), -np.tan(np.radians(8)), 1.0])
+                              / np.linalg.norm([np.tan(np.radians(10)), np.tan(np.radians(8)), 1.0]))
+    assert (b.steer_axis[0, 2:] == [0.0, 0.0, 1.0]).all()
+    sim = tv.Simulator(sc, n_vehicles=1)
+    sim.step(2000)
+    st = sim.body_state()
+    W = 4
+    R, xb = st["R"][0, W], st["x"][0, W]
+    delta = wheel_angles(b, st["steer_angle"])[0, 1]
+    assert abs(delta) > 0.3
+    X = sim.points()[0]
+    a = W * b.n_rim + 2
+    got = (X[a:a + 2] - xb) @ R                              # the two axle ends, body frame
+    kp = b.kingpin[0, 1]
+    e = b.axle_offset[0, 2:4] - kp
+    c, s = np.cos(delta), np.sin(delta)
+    want = kp + e * c + np.cross(k, e) * s + np.outer(e @ k, k) * (1 - c)
+    assert np.abs(got - want).max() < 1e-12
+    axle = (got[1] - got[0]) / np.linalg.norm(got[1] - got[0])
+    assert abs(axle[2]) > 0.05                               # cambered
+    with pytest.raises(SceneError, match="kingpin or caster"):
+        tv.load_scene("plain_ground", {"vehicle.file": str(p), "run.integrator": "implicit_spokes"})

@@ -59,7 +59,16 @@ def stiff_dashpots(scene, dt: float) -> bool:
     the ratio is 2.8). The paper's slopes (D = 20) are stiff at 1e-4 already; the environments'
     light D = 0.3 are not at the undamped class's 2e-3 (0.24)."""
     n = 2 * scene["vehicle.rim_points"]
-    return dt * scene["vehicle.spring_damping"] * n / scene["vehicle.wheel_mass"] >= 0.5
+    return dt * _damping_per_mass(scene) * n >= 0.5
+
+
+def _damping_per_mass(scene) -> float:
+    """The largest D / m_w of the vehicle's wheels (a vehicle file's own spokes and masses)."""
+    spec = scene.vehicle
+    if spec is None:
+        return scene["vehicle.spring_damping"] / scene["vehicle.wheel_mass"]
+    return max(scene[f"vehicle.wheel.{i}.spring_damping"] / scene[f"vehicle.wheel.{i}.mass"]
+               for i in range(spec.n_wheels))
 
 
 #: the schemes that take several bodies joined by joints (the coupled spoke solve is one
@@ -95,8 +104,8 @@ def recommended(scene) -> dict:
     rec = dict(RECOMMENDED[cls])
     if scene.vehicle is not None and scene.vehicle.n_bodies > 1:
         n_spokes = 2 * scene["vehicle.rim_points"]
-        D = scene["vehicle.spring_damping"]
-        dash = 0.4 * scene["vehicle.wheel_mass"] / (D * n_spokes) if D > 0 else math.inf
+        Dm = _damping_per_mass(scene)
+        dash = 0.4 / (Dm * n_spokes) if Dm > 0 else math.inf
         cls, rec = "joints", {"integrator": "implicit_friction",
                               "dt": min(RECOMMENDED["undamped"]["dt"], dash, joint_dt_limit(scene))}
     fi = scene["run.frame_interval"]

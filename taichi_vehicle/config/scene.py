@@ -109,7 +109,7 @@ class Scene:
         """(n_bodies, each wheel's body, each contact point's body, each joint's (type, a, b)):
         what a compiled kernel is specialised to beyond the wheel and contact counts."""
         if self.vehicle is None:
-            return (1, (0,) * 4, (), ())
+            return (1, (0,) * 4, (), (), False)
         return self.vehicle.topology()
 
     def _part_value(self, dotted: str):
@@ -258,6 +258,10 @@ def _check_vehicle(values: dict, given: dict, source: str) -> None:
                              f"({path.name}: {', '.join(spec.body_names)}): its coupled spoke solve is one "
                              f"body's; use one of {', '.join(JOINT_SCHEMES)} (--fast picks implicit_friction "
                              f"and a time step the joints hold)")
+        if spec.tilted_steering and scheme not in JOINT_SCHEMES:
+            raise SceneError(f"{source}: run.integrator = {scheme!r} turns steered wheels about vertical axes "
+                             f"only, and {path.name} gives kingpin or caster angles; use one of "
+                             f"{', '.join(JOINT_SCHEMES)}")
     tq = values["control"]["wheel_torque"]
     if isinstance(tq, tuple) and len(tq) != n_wheels:
         raise SceneError(f"{source}: control.wheel_torque = {list(tq)}: {len(tq)} torques for a vehicle "

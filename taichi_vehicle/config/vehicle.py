@@ -26,6 +26,12 @@ car built from the ``[vehicle]`` keys. A file::
     radius = 1.0                 # optional: default vehicle.wheel_radius
     half_axle = 0.25             # optional: default vehicle.half_axle
     mass = 0.1                   # optional: default vehicle.wheel_mass
+    spring_stiffness = 200.0     # optional: its spokes' S and D (default vehicle.spring_stiffness,
+    spring_damping = 20.0        # vehicle.spring_damping)
+    kingpin_angle = 8.0          # optional: its steering axis' lean, degrees, top towards the centre
+    caster_angle = 5.0           # line (kingpin) and rearward (caster), through the wheel's centre
+                                 # (default 0: vertical); a castered axis meets the ground ahead of
+                                 # the contact: the trail r tan(caster)
     driven = 0.0                 # share of vehicle.max_drive_torque at throttle 1 (0: not driven)
     braked = 1.0                 # share of vehicle.max_brake_torque at brake 1
     steer = 1.0                  # steer gain: the wheel turns gain x the steering angle (0: fixed,
@@ -60,13 +66,15 @@ taken from its centre of mass. Joints are stiff springs and dashpots (explicit):
 
 Topology (the number of wheels, bodies, joints and which body each hangs on) is one per
 batch and part of the compile key; every number of a wheel is per vehicle: ``vehicle.wheel.<i>.<key>`` (``position``, ``radius``,
-``half_axle``, ``mass``, ``driven``, ``braked``, ``steer``; i from 0) varies in sweeps and
+``half_axle``, ``mass``, ``driven``, ``braked``, ``steer``, ``spring_stiffness``,
+``spring_damping``, ``kingpin_angle``, ``caster_angle``; i from 0) varies in sweeps and
 ``per_vehicle`` like any other per-vehicle key, as do ``vehicle.body.<j>.mass`` (j >= 1; the
 first body's is ``vehicle.body_mass``) and ``vehicle.joint.<k>.<key>`` (``position``,
 ``stiffness``, ``damping``, ``angular_stiffness``, ``angular_damping``). The body's mass sits in its 2W axle points, as
 the paper's car's, and its inertia follows from them unless ``box`` or ``inertia`` is given
 (a box's inertia scales with the per-vehicle body mass; given moments do not). Steering turns
-a wheel about the body's z axis through its centre.
+a wheel about the body's z axis through its centre, or about the axis its kingpin and caster
+angles tilt (then the coupled spoke schemes are not available: they turn wheels about z).
 """
 
 from __future__ import annotations
@@ -88,12 +96,19 @@ WHEEL_KEYS = {
     "driven": Key("float", 0.0, **NONNEG),
     "braked": Key("float", 1.0, **NONNEG),
     "steer": Key("float", 0.0, lo=-1.0, hi=1.0),
+    "spring_stiffness": Key("float", None, **POS),
+    "spring_damping": Key("float", None, **NONNEG),
+    "kingpin_angle": Key("float", None, lo=-45.0, hi=45.0),
+    "caster_angle": Key("float", None, lo=-45.0, hi=45.0),
     "body": Key("str", ""),
 }
+#: the keys that tilt a wheel's steering axis (the kernel turns such wheels about a tilted axis)
+TILT_KEYS = ("kingpin_angle", "caster_angle")
 #: a wheel's per-vehicle keys, ``vehicle.wheel.<i>.<key>``, and the [vehicle] key each
 #: defaults to (None: the file's value or WHEEL_KEYS' default)
 WHEEL_VALUES = {"position": None, "radius": "wheel_radius", "half_axle": "half_axle", "mass": "wheel_mass",
-                "driven": None, "braked": None, "steer": None}
+                "driven": None, "braked": None, "steer": None, "spring_stiffness": "spring_stiffness",
+                "spring_damping": "spring_damping", "kingpin_angle": None, "caster_angle": None}
 JOINT_KEYS = {
     "name": Key("str", ""),
     "type": Key("str", "ball", choices=("ball", "pin")),
@@ -168,11 +183,18 @@ class VehicleSpec:
             pts += list(b["contacts"] or ())
         return tuple(pts)
 
+    @property
+    def tilted_steering(self) -> bool:
+        """Whether a wheel gives a kingpin or caster angle (even 0): then the kernel turns the
+        steered wheels about tilted axes (a compile-time choice; per-vehicle angles need it)."""
+        return any(w[k] is not None for w in self.wheels for k in TILT_KEYS)
+
     def topology(self) -> tuple:
         """What the compiled kernel is specialised to beyond the wheel count: the wheels'
-        bodies, the contact points' bodies and each joint's (type, body a, body b)."""
+        bodies, the contact points' bodies, each joint's (type, body a, body b), and whether
+        steering axes tilt."""
         return (self.n_bodies, self.wheel_hosts(), self.contact_hosts(),
-                tuple((j["type"], j["bodies"][0], j["bodies"][1]) for j in self.joints))
+                tuple((j["type"], j["bodies"][0], j["bodies"][1]) for j in self.joints), self.tilted_steering)
 
 
 def vehicles_dir(scenes_dir: Path) -> Path:
@@ -399,4 +421,6 @@ def wheel_default(spec: VehicleSpec, vehicle: dict, i: int, key: str):
     v = spec.wheels[i][key]
     if key == "position":
         return tuple(float(c) for c in v)
+    if v is None and WHEEL_VALUES[key] is None:       # kingpin and caster angles: 0 unless given
+        return 0.0
     return float(vehicle[WHEEL_VALUES[key]] if v is None else v)

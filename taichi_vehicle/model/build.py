@@ -51,8 +51,8 @@ class Batch:
     axle_mass: np.ndarray        # (B, 2W)
     axle_axis: np.ndarray        # (B, W, 3) body-frame unit axle direction of each wheel
     spring_rest: np.ndarray      # (B, W, n_rim, 2) rest length of rim point -> axle end 0/1
-    spring_stiffness: np.ndarray  # (B,)
-    spring_damping: np.ndarray   # (B,)
+    spring_stiffness: np.ndarray  # (B, W) S of each wheel's spokes
+    spring_damping: np.ndarray   # (B, W) D of each wheel's spokes
     group_mass: np.ndarray       # (B, W + 1)
     group_inertia: np.ndarray    # (B, W + 1, 3, 3) body-frame inertia tensor about the COM
     ground_params: np.ndarray    # (B, P) in the order of scene.ground_expr.param_names
@@ -84,6 +84,11 @@ class Batch:
     joint_anchor: np.ndarray | None = None    # (B, J, 2, 3) the joint's point from body a's / b's COM, their frames
     joint_axis: np.ndarray | None = None      # (B, J, 2, 3) a pin's unit axis in body a's / b's frame (a ball's: z)
     joint_gain: np.ndarray | None = None      # (B, J, 4) stiffness, damping, angular stiffness, angular damping
+    # steering geometry: each wheel's lateral position in the vehicle's frame (Ackermann) and,
+    # where the vehicle file gives kingpin or caster angles, its unit steering axis (B, W, 3)
+    # in its body's frame, through its centre (None: the body's z axis)
+    wheel_lateral: np.ndarray | None = None   # (B, W)
+    steer_axis: np.ndarray | None = None
     #                                           (a ball joint's angular gains 0)
     # driving: wheel roles and limits (Model), schedules (Control)
     wheel_driven: np.ndarray | None = None    # (B, W) 1 where throttle drives the wheel
@@ -132,9 +137,11 @@ class Batch:
 
     def topology(self) -> tuple:
         """The compile-time topology beyond the wheel and contact counts: (n_bodies, the
-        wheels' bodies, the contact points' bodies, each joint's (type, a, b))."""
+        wheels' bodies, the contact points' bodies, each joint's (type, a, b), whether
+        steering axes tilt)."""
         return (self.n_bodies, tuple(int(h) for h in self.hosts()), tuple(int(h) for h in self.contact_hosts()),
-                tuple((t, int(a), int(b)) for t, (a, b) in zip(self.joint_types, self.joint_bodies)))
+                tuple((t, int(a), int(b)) for t, (a, b) in zip(self.joint_types, self.joint_bodies)),
+                self.steer_axis is not None)
 
     @property
     def n_points(self) -> int:
@@ -357,6 +364,18 @@ def control_schedules(val: dict, n: int) -> tuple[np.ndarray, np.ndarray]:
     return T, Vv
 
 
+def steer_axis(lay) -> np.ndarray | None:
+    """(B, W, 3) each wheel's unit steering axis, vehicle frame (= its body's at rest): the z
+    axis leant by its caster angle rearward (top towards -x) and by its kingpin angle towards
+    the vehicle's centre line (y = 0); None where the layout gives no angles."""
+    if lay.kingpin_angle is None:
+        return None
+    side = np.sign(lay.centre[:, :, 1])
+    k = np.stack([-np.tan(np.radians(lay.caster_angle)), -side * np.tan(np.radians(lay.kingpin_angle)),
+                  np.ones_like(lay.caster_angle)], axis=-1)
+    return k / np.linalg.norm(k, axis=-1, keepdims=True)
+
+
 def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict | None = None) -> Batch:
     """Build B vehicles from ``scene``; ``per_vehicle`` maps dotted keys to arrays of B values."""
     B = int(n_vehicles if n_vehicles is not None else scene["run.vehicles"])
@@ -465,7 +484,11 @@ def build_batch(scene: Scene, n_vehicles: int | None = None, per_vehicle: dict |
     batch = Batch(
         n_vehicles=B, n_rim=n_rim, rim_offset=rim_offset, rim_mass=rim_mass,
         axle_offset=axle_offset, axle_mass=axle_mass, axle_axis=axle_axis, spring_rest=spring_rest,
-        spring_stiffness=V("vehicle.spring_stiffness"), spring_damping=V("vehicle.spring_damping"),
+        spring_stiffness=(np.repeat(V("vehicle.spring_stiffness")[:, None], W, axis=1) if lay.spring_stiffness is None
+                          else lay.spring_stiffness),
+        spring_damping=(np.repeat(V("vehicle.spring_damping")[:, None], W, axis=1) if lay.spring_damping is None
+                        else lay.spring_damping),
+        wheel_lateral=corner[:, :, 1].copy(), steer_axis=steer_axis(lay),
         group_mass=group_mass, group_inertia=group_inertia, ground_params=gp,
         ground_stiffness=V("ground.stiffness"), ground_friction=V("ground.friction"),
         ground_damping=V("ground.damping"), ground_friction_reg=V("ground.friction_reg"),

@@ -39,6 +39,13 @@ class Layout:
     contacts: np.ndarray | None = None
     contact_hosts: np.ndarray | None = None
     joints: list = field(default_factory=list)
+    #: (B, W) each wheel's spokes' S and D (None: the vehicle's, vehicle.spring_*)
+    spring_stiffness: np.ndarray | None = None
+    spring_damping: np.ndarray | None = None
+    #: (B, W) each wheel's kingpin and caster angles, degrees (None: vertical steering axes,
+    #: a compile-time choice: the file gives no angle)
+    kingpin_angle: np.ndarray | None = None
+    caster_angle: np.ndarray | None = None
 
     @property
     def n_bodies(self) -> int:
@@ -98,4 +105,7 @@ def file_layout(spec, V, B: int) -> Layout:
                   body_com=[None if b["com"] is None else np.asarray(b["com"], dtype=float) for b in bodies],
                   body_inertia=[_inertia(b, m, B) for b, m in zip(bodies, masses)],
                   contacts=np.asarray(spec.all_contacts(), dtype=float).reshape(-1, 3),
-                  contact_hosts=np.asarray(spec.contact_hosts(), dtype=int), joints=joints)
+                  contact_hosts=np.asarray(spec.contact_hosts(), dtype=int), joints=joints,
+                  spring_stiffness=each("spring_stiffness"), spring_damping=each("spring_damping"),
+                  **({"kingpin_angle": each("kingpin_angle"), "caster_angle": each("caster_angle")}
+                     if spec.tilted_steering else {}))

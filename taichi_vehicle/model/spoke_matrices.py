@@ -39,7 +39,8 @@ import numpy as np
 
 
 def spoke_blocks(rim_offset, axle_offset, kingpin, damping):
-    """(C11, C12, C22), each (B, W, 6, 6), of every wheel at rest (axle frame = body frame)."""
+    """(C11, C12, C22), each (B, W, 6, 6), of every wheel at rest (axle frame = body frame);
+    ``damping`` (B, W) each wheel's spokes' D (or (B,) one a vehicle)."""
     B, W, n_rim, _ = rim_offset.shape
     ends = axle_offset.reshape(B, W, 2, 3) - kingpin[:, :, None, :]           # e_s
     r = rim_offset[:, :, :, None, :]                                          # (B, W, n, 1, 3)
@@ -48,7 +49,7 @@ def spoke_blocks(rim_offset, axle_offset, kingpin, damping):
     n = d / np.linalg.norm(d, axis=-1, keepdims=True)                         # (B, W, n, 2, 3)
     j = np.concatenate([n, np.cross(np.broadcast_to(r, n.shape), n)], axis=-1)
     jp = np.concatenate([n, np.cross(np.broadcast_to(e, n.shape), n)], axis=-1)
-    D = np.asarray(damping, dtype=float)[:, None, None, None]
+    D = np.broadcast_to(np.asarray(damping, dtype=float).reshape(B, -1), (B, W))[:, :, None, None]
     C11 = D * np.einsum("bwksi,bwksj->bwij", j, j)
     C12 = -D * np.einsum("bwksi,bwksj->bwij", j, jp)
     C22 = D * np.einsum("bwksi,bwksj->bwij", jp, jp)

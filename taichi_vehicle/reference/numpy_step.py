@@ -175,8 +175,8 @@ class NumpyReference:
             self.j_gain = cast(batch.joint_gain)
         self.axis0 = comp(batch.axle_axis)                       # (3, B, W)
         self.L0 = cast(np.swapaxes(batch.spring_rest, -1, -2))   # (B, W, 2, n)
-        self.S = cast(batch.spring_stiffness)[:, None, None, None]
-        self.D = cast(batch.spring_damping)[:, None, None, None]
+        self.S = cast(batch.spring_stiffness)[:, :, None, None]   # (B, W, 1, 1): each wheel's spokes
+        self.D = cast(batch.spring_damping)[:, :, None, None]
         self.inv_mass = cast(1.0 / batch.group_mass)             # (B, W + N)
         self.inv_I = cast(np.moveaxis(np.linalg.inv(batch.group_inertia), (-2, -1), (0, 1)))  # (3, 3, B, W + N)
         self.params = cast(batch.ground_params)                  # (B, P)

@@ -22,7 +22,7 @@ class CoupledWheels:
         m = d.m
         c, sn = steer * 0.0 + 1.0, steer * 0.0
         if (steer != 0.0).any():
-            dw = wheel_angle(steer, m.kingpin[pk, w, 1], m.wheelbase[pk], m.ackermann[pk], m.wheel_steered[pk, w])
+            dw = wheel_angle(steer, m.wheel_lateral[pk, w], m.wheelbase[pk], m.ackermann[pk], m.wheel_steered[pk, w])
             c, sn = ti.cos(dw), ti.sin(dw)
             if ti.static(self.fast):
                 c, sn = fast_cos(dw), fast_sin(dw)

@@ -51,7 +51,7 @@ class Model(Bound):
       axle_mass: (B, 2W) mass of each axle point
       axle_axis: (B, W, 3) body-frame unit axle direction of each wheel
       spring_rest: (B, W, n_rim, 2) rest length, rim point to axle end 0 / 1
-      spring_stiffness, spring_damping: (B,) S and D of every spoke
+      spring_stiffness, spring_damping: (B, W) S and D of each wheel's spokes
       inv_mass: (B, W + N) 1 / mass of each group (0..W-1 wheels, W.. bodies)
       inv_inertia: (B, W + N, 9) body-frame inverse inertia tensor of each group, row-major
       ground_params: (B, P) parameters of the ground expression
@@ -63,6 +63,9 @@ class Model(Bound):
       contact_offset: (B, C, 3) the body's extra contact points (offsets from its COM, body
         frame), only where C > 0 (a vehicle file's [body] contacts)
       kingpin: (B, W, 3) body-frame wheel centres, the steering axes (body z through them)
+      wheel_lateral: (B, W) each wheel's y in the vehicle's frame (the Ackermann geometry's)
+      steer_axis: (B, W, 3) unit steering axes through the wheel centres, body frame, where
+        kingpin or caster angles tilt them (else None: the body's z)
       joint_anchor: (B, J, 2, 3) each joint's point from body a's / body b's COM, their frames
       joint_axis: (B, J, 2, 3) a pin's unit axis in body a's / b's frame (J > 0 only)
       joint_gain: (B, J, 4) stiffness, damping, angular stiffness, angular damping
@@ -72,11 +75,11 @@ class Model(Bound):
       max_steer_angle: (B,) rad at steer 1; steer_rate: (B,) rad/s; ackermann: (B,) 1 or 0
     """
 
-    SCALARS = ("spring_stiffness", "spring_damping", "ground_stiffness", "ground_friction",
+    SCALARS = ("ground_stiffness", "ground_friction",
                "ground_damping", "ground_friction_reg", "gravity", "max_speed", "wheelbase",
                "max_drive_torque", "max_wheel_speed", "max_brake_torque", "max_steer_angle",
                "steer_rate", "ackermann")
-    ROLES = ("wheel_driven", "wheel_steered", "wheel_braked")
+    ROLES = ("wheel_driven", "wheel_steered", "wheel_braked", "spring_stiffness", "spring_damping", "wheel_lateral")
 
     def __init__(self, batch: Batch, dtype, lanes: Lanes, load: bool = True):
         n, W, G = batch.n_rim, batch.n_wheels, batch.n_wheels + batch.n_bodies
@@ -101,6 +104,7 @@ class Model(Bound):
         self.joint_gain = F(dtype, (J, 4)) if J else None
         for k in self.ROLES:
             setattr(self, k, F(dtype, (W,)))
+        self.steer_axis = F(dtype, (W, 3)) if batch.steer_axis is not None else None
         for k in self.SCALARS:
             setattr(self, k, F(dtype))
         if load:
@@ -131,6 +135,7 @@ class Model(Bound):
             *([(self.joint_anchor, b.joint_anchor), (self.joint_axis, b.joint_axis), (self.joint_gain, b.joint_gain)]
               if self.n_joints else []),
             *[(getattr(self, k), getattr(b, k)) for k in self.ROLES],
+            *([(self.steer_axis, b.steer_axis)] if self.steer_axis is not None else []),
             *[(getattr(self, k), getattr(b, k)) for k in self.SCALARS]]
 
     def set(self, name: str, values) -> None:

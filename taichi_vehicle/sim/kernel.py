@@ -94,6 +94,8 @@ class KernelSpec:
     wheel_host: tuple = ()
     contact_host: tuple = ()
     joints: tuple = ()
+    #: steered wheels turn about tilted axes (kingpin and caster angles; Model.steer_axis)
+    tilted_steering: bool = False
 
 
 @ti.data_oriented

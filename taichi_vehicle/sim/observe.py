@@ -32,7 +32,7 @@ def wheel_angles(batch, steer: np.ndarray) -> np.ndarray:
     """(B, W) steering angle of each wheel (as the kernel's apply_steering computes it)."""
     d = steer[:, None]
     td = np.tan(d)
-    y = batch.kingpin[:, :, 1]
+    y = batch.wheel_lateral
     L = batch.wheelbase[:, None]
     ack = np.arctan2(L * td, L - y * td)
     ang = np.where(batch.ackermann[:, None] > 0.5, ack, d)

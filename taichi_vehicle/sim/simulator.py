@@ -175,10 +175,11 @@ class Simulator:
     def _topology(b: Batch) -> dict:
         """The KernelSpec's topology beyond the wheel and contact counts (the paper's car's: the
         defaults, so its kernel is that of one body)."""
+        n, wheels, contacts, joints, tilted = b.topology()
+        out = {"tilted_steering": True} if tilted else {}
         if b.n_bodies == 1 and not b.contact_hosts().any():
-            return {}
-        n, wheels, contacts, joints = b.topology()
-        return {"n_bodies": n, "wheel_host": wheels, "contact_host": contacts, "joints": joints}
+            return out
+        return {**out, "n_bodies": n, "wheel_host": wheels, "contact_host": contacts, "joints": joints}
 
     def _make_pool(self, g, lanes: Lanes) -> Pool:
         """The fields of this Simulator's kind for ``lanes.capacity`` packs, empty, and the

@@ -12,7 +12,7 @@ from .lanes import (bc, cross, dot, fast_cos, fast_sin, load_rows, matTvec, matv
                     store_rows, vec3, zero3)
 from .passes.apply_brake import brake_torque, stopping_torque
 from .passes.apply_drive import drive_torque, motor_torque
-from .passes.apply_steering import turn_about_z, wheel_angle
+from .passes.apply_steering import turn_about, turn_about_z, wheel_angle
 from .passes.eval_controls import schedule_value
 from .passes.eval_ground_contacts import contact_force
 from .passes.eval_springs import spring_force
@@ -93,14 +93,21 @@ class Stages:
         ax = load_rows(m.axle_axis, (pk, w), 3)
         if (steer != 0.0).any():
             kp = load_rows(m.kingpin, (pk, w), 3)
-            dw = wheel_angle(steer, row(kp, 1), m.wheelbase[pk], m.ackermann[pk], m.wheel_steered[pk, w])
+            dw = wheel_angle(steer, m.wheel_lateral[pk, w], m.wheelbase[pk], m.ackermann[pk], m.wheel_steered[pk, w])
             c, sn = ti.cos(dw), ti.sin(dw)
             if ti.static(fast):
                 c, sn = fast_cos(dw), fast_sin(dw)
             turn = dw != 0.0
-            a0 = select_rows(turn, turn_about_z(a0, kp, c, sn), a0)
-            a1 = select_rows(turn, turn_about_z(a1, kp, c, sn), a1)
-            ax = select_rows(turn, turn_about_z(ax, zero3(dw), c, sn), ax)
+            if ti.static(self.spec.tilted_steering):
+                # about the wheel's own steering axis through its centre (kingpin, caster angles)
+                k = load_rows(m.steer_axis, (pk, w), 3)
+                a0 = select_rows(turn, kp + turn_about(a0 - kp, k, c, sn), a0)
+                a1 = select_rows(turn, kp + turn_about(a1 - kp, k, c, sn), a1)
+                ax = select_rows(turn, turn_about(ax, k, c, sn), ax)
+            else:
+                a0 = select_rows(turn, turn_about_z(a0, kp, c, sn), a0)
+                a1 = select_rows(turn, turn_about_z(a1, kp, c, sn), a1)
+                ax = select_rows(turn, turn_about_z(ax, zero3(dw), c, sn), ax)
         return self.Axle(a0=a0, a1=a1, axis=ax)
 
     @ti.func
@@ -122,7 +129,7 @@ class Stages:
         a1 = matvec(Rb, a1b)
         pa0, pa1 = xb + a0, xb + a1
         ua0, ua1 = vb + cross(wb, a0), vb + cross(wb, a1)
-        S, D = m.spring_stiffness[pk], m.spring_damping[pk]
+        S, D = m.spring_stiffness[pk, w], m.spring_damping[pk, w]
         zero = S * 0.0
         Fw = vec3(zero, zero, -m.gravity[pk] / m.inv_mass[pk, w])
         Tw = zero3(zero)

@@ -35,3 +35,15 @@ def turn_about_z(a, k, c, s):
     ``c`` and sine ``s``."""
     dx, dy = row(a, 0) - row(k, 0), row(a, 1) - row(k, 1)
     return vec3(row(k, 0) + c * dx - s * dy, row(k, 1) + s * dx + c * dy, row(a, 2))
+
+
+@ti.func
+def turn_about(a, k, c, s):
+    """Vector ``a`` turned about the unit axis ``k`` by the angle with cosine ``c`` and sine
+    ``s`` (Rodrigues: a c + (k x a) s + k (k . a)(1 - c); lane form)."""
+    ka = row(k, 0) * row(a, 0) + row(k, 1) * row(a, 1) + row(k, 2) * row(a, 2)
+    kx = vec3(row(k, 1) * row(a, 2) - row(k, 2) * row(a, 1), row(k, 2) * row(a, 0) - row(k, 0) * row(a, 2),
+              row(k, 0) * row(a, 1) - row(k, 1) * row(a, 0))
+    return vec3(row(a, 0) * c + row(kx, 0) * s + row(k, 0) * ka * (1.0 - c),
+                row(a, 1) * c + row(kx, 1) * s + row(k, 1) * ka * (1.0 - c),
+                row(a, 2) * c + row(kx, 2) * s + row(k, 2) * ka * (1.0 - c))
