@@ -198,7 +198,7 @@ def test_envs_of_one_kind_share_the_compiled_simulator_and_keep_their_rollouts(f
     alone.close()
 
 
-@pytest.mark.parametrize("vehicle, W", [("trike", 3), ("truck6", 6)])
+@pytest.mark.parametrize("vehicle, W", [("trike", 3), ("truck6", 6), ("car_trailer", 6)])
 def test_other_vehicles_drive_the_tasks_with_observations_of_their_wheels(f32, vehicle, W):
     from gymnasium.utils.env_checker import check_env
     car = VehicleVectorEnv(num_envs=2, task="HoldSpeed")

@@ -1,6 +1,7 @@
 """Vehicles of several bodies joined by joints (config/vehicle.py [[body]], [[joint]];
 sim/linked.py): the file's checks, the builder's masses and joint points, the kernel against
-the NumPy reference, a vehicle of a batch against the same vehicle alone, the schemes that
+the NumPy reference (the paper's scheme: tests/test_vehicles.py; implicit friction here), a
+vehicle of a batch against the same vehicle alone, the schemes that
 take joints, the drawn rings, and the manoeuvres with known answers (the trailer's circle, the
 rover's step)."""
 
@@ -15,7 +16,6 @@ import taichi_vehicle as tv
 from taichi_vehicle.config.integrators import joint_dt_limit, recommended
 from taichi_vehicle.errors import SceneError
 from taichi_vehicle.model.build import build_batch
-from taichi_vehicle.reference import NumpyReference
 from taichi_vehicle.reference.numpy_schemes import ImplicitFrictionReference
 from taichi_vehicle.render.common import Topology
 
@@ -108,28 +108,6 @@ def test_a_rover_chassis_without_wheels_weighs_its_mass():
 
 
 # ---------------------------------------------------------------- the kernel
-@pytest.mark.parametrize("vehicle, mu", [("car_trailer", 0.5), ("rover6", 0.0)])
-def test_the_kernel_matches_the_numpy_reference_with_joints(f64, vehicle, mu):
-    """Ball hitch and pins, to round-off while no contact sticks (test_reference.py)."""
-    sc = scene("cosine_wave", vehicle__file=vehicle, initial__wheel_spin=6.0, ground__friction=mu,
-               run__duration=0.2)
-    pv = {"control.wheel_torque": np.array([0.0, 0.4, 0.8])}
-    sim = tv.Simulator(sc, n_vehicles=3, per_vehicle=pv)
-    ref = NumpyReference(sc, build_batch(sc, 3, pv), stick_speed=0.1)
-    for _ in range(4):
-        sim.step(500)
-        ref.step(500)
-    assert (ref.first_stick_step < 0).all()
-    st = sim.body_state()
-    for k in ("x", "v", "L"):
-        scale = np.abs(ref.body_state()[k]).max()
-        assert np.abs(st[k] - ref.body_state()[k]).max() <= 1e-9 * scale, k
-    # the joints held: each joint's two copies within a centimetre
-    X = sim.points()
-    n = sim.batch.n_points
-    assert np.abs(X[:, n::2] - X[:, n + 1::2]).max() < 0.01
-
-
 def test_implicit_friction_with_a_hitch_matches_its_reference(f64):
     """The scheme the recommendation picks for joints, against its reference
     (test_implicit_friction.py's tolerances)."""

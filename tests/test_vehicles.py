@@ -164,10 +164,12 @@ def test_car4_as_a_file_is_the_car_bit_for_bit(f64):
 
 
 # ---------------------------------------------------------------- kernel against the NumPy reference
-@pytest.mark.parametrize("vehicle, spin, mu", [("trike", 10.0, 0.0), ("truck6", 6.0, 0.5)])
+@pytest.mark.parametrize("vehicle, spin, mu", [("trike", 10.0, 0.0), ("truck6", 6.0, 0.5), ("car_trailer", 6.0, 0.5),
+                                             ("rover6", 6.0, 0.0)])
 def test_the_kernel_matches_the_numpy_reference_on_other_vehicles(f64, vehicle, spin, mu):
-    """To round-off while no contact sticks (test_reference.py says why; the trike's contacts
-    stick within 20 steps in this valley with friction, so it runs frictionless)."""
+    """To round-off while no contact sticks (test_reference.py says why; the trike's and the
+    rover's contacts stick within 20 steps in this valley with friction, so they run
+    frictionless). The car with a trailer on its ball hitch, the rover on its four pins."""
     sc = scene("cosine_wave", vehicle__file=vehicle, initial__wheel_spin=spin, ground__friction=mu,
                run__duration=0.2)
     pv = {"control.wheel_torque": np.array([0.0, 0.4, 0.8])}
@@ -181,7 +183,10 @@ def test_the_kernel_matches_the_numpy_reference_on_other_vehicles(f64, vehicle, 
     for k in ("x", "v", "L"):
         scale = np.abs(ref.body_state()[k]).max()
         assert np.abs(st[k] - ref.body_state()[k]).max() <= 1e-9 * scale, k
-    assert st["x"].shape == (3, sc.n_wheels + 1, 3)
+    assert st["x"].shape == (3, sc.n_wheels + sc.n_bodies, 3)
+    if sim.batch.n_joints:                 # the joints held: each joint's two copies within a centimetre
+        X, n = sim.points(), sim.batch.n_points
+        assert np.abs(X[:, n::2] - X[:, n + 1::2]).max() < 0.01
 
 
 def test_vehicle_i_of_a_truck_batch_is_the_truck_alone(f64):

@@ -1,10 +1,11 @@
 """Cost per vehicle-step against the vehicle's size: the bundled vehicles (and the paper's car
 from the scene keys) stepped side by side in one process, the same scene, batch and precision.
 
-    python tools/bench_vehicles.py [--vehicles car,car4,trike,truck6] [--B 4096] [--fp 32]
+    python tools/bench_vehicles.py [--vehicles car,car4,trike,truck6,car_trailer,rover6] [--B 4096] [--fp 32]
                                    [--steps 2000] [--repeats 5] [--scene plain_ground]
 
-Prints, per vehicle: wheels, rim points + body points, vehicle-steps/s (median of the repeats,
+Prints, per vehicle: wheels, bodies, joints, rim points + body points (axle and contact
+points), vehicle-steps/s (median of the repeats,
 alternating the vehicles so that a machine's drift spreads over all), the nanoseconds per
 vehicle-step and per point-step, and the rate relative to the first vehicle. Run it on a
 quiet machine; the compile of each kind is not timed.
@@ -20,7 +21,7 @@ import time
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--vehicles", default="car,car4,trike,truck6",
+    ap.add_argument("--vehicles", default="car,car4,trike,truck6,car_trailer,rover6",
                     help="comma-separated: car (the scene's own car) or bundled vehicle files")
     ap.add_argument("--B", type=int, default=4096)
     ap.add_argument("--fp", type=int, choices=(32, 64), default=32)
@@ -47,14 +48,16 @@ def main(argv=None) -> int:
             sim.step(a.steps)
             rates[n].append(a.B * a.steps / (time.perf_counter() - t))
     print(f"CPU: {cpu_model()}; {a.scene}, B = {a.B}, f{a.fp}, {a.steps} steps x {a.repeats} (median)")
-    print(f"{'vehicle':10s} {'wheels':>6s} {'points':>6s} {'veh-steps/s':>12s} {'ns/veh-step':>12s} "
-          f"{'ns/point-step':>14s} {'rel':>6s}")
+    print(f"{'vehicle':12s} {'wheels':>6s} {'bodies':>6s} {'joints':>6s} {'points':>6s} {'veh-steps/s':>12s} "
+          f"{'ns/veh-step':>12s} {'ns/point-step':>14s} {'rel':>6s}")
     first = None
     for n, sim in sims.items():
         r = statistics.median(rates[n])
         first = first or r
-        pts = sim.batch.n_points
-        print(f"{n:10s} {sim.n_wheels:6d} {pts:6d} {r:12.3g} {1e9 / r:12.1f} {1e9 / r / pts:14.2f} {r / first:6.2f}")
+        b = sim.batch
+        pts = b.n_points + b.n_contacts
+        print(f"{n:12s} {sim.n_wheels:6d} {b.n_bodies:6d} {b.n_joints:6d} {pts:6d} {r:12.3g} {1e9 / r:12.1f} "
+              f"{1e9 / r / pts:14.2f} {r / first:6.2f}")
     return 0
 
 

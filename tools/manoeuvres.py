@@ -103,30 +103,35 @@ def _yaw(R: np.ndarray) -> np.ndarray:
 
 def trailer_lane_change(runs: Path, img: Path) -> dict:
     """The car's and the trailer's yaw through a lane change: their peaks, the trailer's peak
-    over the car's (yaw amplification) and its delay, and the trailer's overshoot: its largest
-    yaw the other way after its peak, as a fraction of the peak."""
+    over the car's (yaw amplification) and its delay; the hitch angle (trailer yaw - car yaw):
+    its peak, its overshoot (its largest swing the other way after the peak, as a fraction of
+    the peak) and the largest sway left in the last 10 s."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     d = run("trailer_lane_change", runs)
     t, car, trailer = d["t"], _yaw(d["body_R"][:, 0]), _yaw(d["link_R"][:, 0, 0])
-    ic, it = int(np.argmax(np.abs(car))), int(np.argmax(np.abs(trailer)))
-    sign = np.sign(trailer[it])
-    over = float(max(0.0, -(sign * trailer[it:]).min()))
+    hitch = trailer - car
+    ic, it, ih = int(np.argmax(np.abs(car))), int(np.argmax(np.abs(trailer))), int(np.argmax(np.abs(hitch)))
+    over = float(max(0.0, (-np.sign(hitch[ih]) * hitch[ih:]).max()))
     res = {"car_peak_deg": float(car[ic]), "trailer_peak_deg": float(trailer[it]),
            "amplification": float(abs(trailer[it] / car[ic])), "delay_s": float(t[it] - t[ic]),
-           "trailer_overshoot_deg": over, "overshoot_fraction": over / float(abs(trailer[it])),
+           "hitch_peak_deg": float(hitch[ih]), "hitch_overshoot_deg": over,
+           "overshoot_fraction": over / float(abs(hitch[ih])),
+           "sway_last_10s_deg": float(np.abs(hitch[t > t[-1] - 10.0]).max()),
            "speed": float(np.linalg.norm(d["body_vel"][t > 5.0, 0], axis=-1).mean())}
     print(f"trailer lane change at {res['speed']:.2f} m/s: car yaw peak {car[ic]:.2f} deg, trailer {trailer[it]:.2f} "
-          f"deg ({res['amplification']:.2f} of the car's, {res['delay_s']:.2f} s later); the trailer overshoots "
-          f"by {over:.2f} deg the other way ({res['overshoot_fraction']:.0%} of its peak); {d['_wall']:.1f} s")
+          f"deg ({res['amplification']:.2f} of the car's, {res['delay_s']:.2f} s later); hitch angle peak "
+          f"{hitch[ih]:.2f} deg, overshoot {over:.2f} deg the other way ({res['overshoot_fraction']:.0%} of the "
+          f"peak), sway in the last 10 s up to {res['sway_last_10s_deg']:.2f} deg; {d['_wall']:.1f} s")
     fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
-    ax.plot(t, car, lw=1, label="car")
-    ax.plot(t, trailer, lw=1, label="trailer")
+    ax.plot(t, car, lw=1, label="car yaw")
+    ax.plot(t, trailer, lw=1, label="trailer yaw")
+    ax.plot(t, hitch, lw=1, ls="--", label="hitch angle (trailer - car)")
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("yaw (deg)")
-    ax.set_title(f"trailer_lane_change: yaw at {res['speed']:.1f} m/s")
-    ax.legend()
+    ax.set_ylabel("degrees")
+    ax.set_title(f"trailer_lane_change at {res['speed']:.1f} m/s")
+    ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(img / "trailer_lane_change_yaw.png")

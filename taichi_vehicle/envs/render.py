@@ -64,21 +64,28 @@ class TopDownRenderer:
             ax.imshow(np.nan_to_num(Z, nan=zlo), origin="lower", extent=(*xlim, *ylim), cmap="gist_earth",
                       vmin=zlo - pad, vmax=zhi + pad, aspect="auto", interpolation="bilinear", alpha=0.6)
         b = env.sim.batch
-        kp = b.kingpin[:n, :, :2]                   # wheel centres from the body's COM, body frame
+        Wn = b.n_wheels
+        st = env.sim.body_state()
+        wc = st["x"][:n, :Wn, :2]                   # wheel centres, world, seen from above
+        hosts = b.hosts()
+        ex_w = st["R"][:n][:, Wn + hosts][..., :2, 0]  # each wheel's body's x axis (its rolling direction)
         r = np.linalg.norm(b.rim_offset[:n, :, 0], axis=-1)        # (n, W) wheel radii
-        front = kp[:, :, 0].max(axis=1)
+        front = b.kingpin[:n, hosts == 0, 0].max(axis=1) if (hosts == 0).any() else np.zeros(n)
         spin_contact = raw["wheel_contact"][:n]
         for i in np.flatnonzero(ok):
             col = COLORS[i % len(COLORS)]
-            ex, ey = R[i, :2, 0], R[i, :2, 1]          # body x and y axes, seen from above
-            ring = np.argsort(np.arctan2(kp[i, :, 1] - kp[i, :, 1].mean(), kp[i, :, 0] - kp[i, :, 0].mean()))
-            corners = [pos[i, :2] + kp[i, w, 0] * ex + kp[i, w, 1] * ey for w in ring]
-            ax.add_patch(Polygon(corners, closed=True, fill=False, edgecolor=col, linewidth=1.6))
+            ex = R[i, :2, 0]                           # the main body's x axis, seen from above
+            for j in range(b.n_bodies):                # a body: the polygon through its wheel centres
+                mine = np.flatnonzero(hosts == j)
+                if len(mine) >= 2:
+                    c2 = wc[i, mine]
+                    ring = np.argsort(np.arctan2(*(c2 - c2.mean(axis=0)).T[::-1]))
+                    ax.add_patch(Polygon(c2[ring], closed=True, fill=False, edgecolor=col, linewidth=1.6))
             ax.plot(*zip(pos[i, :2], pos[i, :2] + front[i] * ex), color=col, linewidth=1.2)
-            for w in range(kp.shape[1]):
-                cw = pos[i, :2] + kp[i, w, 0] * ex + kp[i, w, 1] * ey
+            for w in range(Wn):
+                cw, e = wc[i, w], ex_w[i, w]
                 tone = "#202020" if spin_contact[i, w] else "#b0b0b0"
-                ax.plot(*zip(cw - r[i, w] * ex, cw + r[i, w] * ex), color=tone, linewidth=2.5,
+                ax.plot(*zip(cw - r[i, w] * e, cw + r[i, w] * e), color=tone, linewidth=2.5,
                         solid_capstyle="butt")
             if targets is not None and "x_goal" in ts:
                 ax.axvline(targets[i, 0], color=col, linestyle="--", linewidth=1.0)
