@@ -301,3 +301,21 @@ def test_a_wheel_turns_about_its_kingpin_and_caster_axis(f64, tmp_path):
     assert abs(axle[2]) > 0.05                               # cambered
     with pytest.raises(SceneError, match="kingpin or caster"):
         tv.load_scene("plain_ground", {"vehicle.file": str(p), "run.integrator": "implicit_spokes"})
+
+
+def test_a_vehicle_inline_in_its_scene(tmp_path):
+    """[vehicle.inline]: a vehicle file's tables in the scene itself, checked as strictly."""
+    trike = (Path(__file__).resolve().parent.parent / "scenes" / "vehicles" / "trike.toml").read_text()
+    inline = trike.replace("[[wheel]]", "[[vehicle.inline.wheel]]").replace('name = "trike"', "")
+    inline = inline.replace('description = "one steered front wheel, two driven rear wheels"', "")
+    text = "[run]\nduration = 0.1\n[vehicle]\nwheel_radius = 0.8\n[vehicle.inline]\nname = \"trike3\"\n" + inline
+    sc = tv.load_scene(str(_write(tmp_path, text, "scene.toml")))
+    assert sc.n_wheels == 3 and sc.vehicle.name == "trike3"
+    b = build_batch(sc, 2, {"vehicle.wheel.0.radius": np.array([0.8, 0.9])})
+    assert np.linalg.norm(b.rim_offset[:, 0, 0], axis=-1) == pytest.approx([0.8, 0.9])
+    bad = text.replace("steer = 1.0", "steer = 1.0\nsteeer = 2.0", 1)
+    with pytest.raises(SceneError, match=r"\[vehicle.inline\]: wheel 0 \(front\): unknown key 'steeer'"):
+        tv.load_scene(str(_write(tmp_path, bad, "bad.toml")))
+    both = text.replace("[vehicle]\n", "[vehicle]\nfile = \"trike\"\n")
+    with pytest.raises(SceneError, match="vehicle.file or \\[vehicle.inline\\], not both"):
+        tv.load_scene(str(_write(tmp_path, both, "both.toml")))

@@ -18,7 +18,7 @@ from ..ground import BUNDLED, GroundExpressionError, parse_ground
 from ..terrain import TerrainError, validate_params
 from .integrators import JOINT_SCHEMES
 from .vehicle import (CAR_ONLY, VehicleSpec, load_vehicle, part_default, part_spec, resolve_vehicle_path,
-                      wheel_keys)
+                      vehicle_from_tables, wheel_keys)
 from .schema import (NONNEG, POS, SCHEMA, SECTIONS, TERRAIN_GENERATORS, Key, SceneError, _check_number,  # noqa: F401
                      suggest, check_value)
 
@@ -81,12 +81,15 @@ class Scene:
     @property
     def vehicle(self) -> VehicleSpec | None:
         """The vehicle file's contents (``vehicle.file``), or None for the paper's car."""
-        path = self.values["vehicle"]["file"]
-        if path is None:
+        path, inline = self.values["vehicle"]["file"], self.values["vehicle"]["inline"]
+        if path is None and inline is None:
             return None
+        src = path if inline is None else f"{self.source}: [vehicle.inline]"
         cached = self.__dict__.get("_vehicle")
-        if cached is None or cached.source != path:
-            cached = self.__dict__["_vehicle"] = load_vehicle(Path(path))
+        if cached is None or cached.source != src or (inline is not None and self.__dict__.get("_inline") != inline):
+            cached = self.__dict__["_vehicle"] = (load_vehicle(Path(path)) if inline is None
+                                                  else vehicle_from_tables(inline, src, "inline"))
+            self.__dict__["_inline"] = inline
         return cached
 
     @property
@@ -240,11 +243,17 @@ def _check_vehicle(values: dict, given: dict, source: str) -> None:
     the file has none); a list of wheel torques has one a wheel."""
     v = values["vehicle"]
     n_wheels = 4
-    if v["file"] is not None:
-        base = Path(source).parent if Path(source).is_file() else Path.cwd()
-        path = resolve_vehicle_path(v["file"], base, SCENES_DIR, source)
-        v["file"] = str(path)
-        spec = load_vehicle(path)
+    if v["file"] is not None and v["inline"] is not None:
+        raise SceneError(f"{source}: give vehicle.file or [vehicle.inline], not both")
+    if v["file"] is not None or v["inline"] is not None:
+        if v["inline"] is not None:
+            spec = vehicle_from_tables(v["inline"], f"{source}: [vehicle.inline]", "inline")
+            path = Path("[vehicle.inline]")
+        else:
+            base = Path(source).parent if Path(source).is_file() else Path.cwd()
+            path = resolve_vehicle_path(v["file"], base, SCENES_DIR, source)
+            v["file"] = str(path)
+            spec = load_vehicle(path)
         for k in CAR_ONLY:
             if k in given and given[k] != SCHEMA["vehicle"][k].default:
                 raise SceneError(f"{source}: vehicle.{k} describes the paper's car; with vehicle.file "

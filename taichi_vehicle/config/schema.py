@@ -99,6 +99,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "file": Key("str", None, doc="a vehicle file (config/vehicle.py): its wheels and body; a path "
                                      "relative to the scene, or a bundled vehicle (scenes/vehicles/); "
                                      "none: the paper's car from the keys below"),
+        "inline": Key("table", None, doc="a vehicle file's tables in the scene ([vehicle.inline], "
+                                         "[[vehicle.inline.wheel]], ...) instead of vehicle.file"),
         "rim_points": Key("int", 20, lo=3, hi=512),
         "wheel_radius": Key("float", 1.0, **POS, per_vehicle=True),
         "half_length": Key("float", 1.5, **POS, per_vehicle=True),
@@ -204,6 +206,10 @@ def check_value(v, spec: Key, where: str):
             raise SceneError(f"{where} = {v!r}: expected a string, {spec.range_text() if spec.choices else ''}")
         if spec.choices and v not in spec.choices:
             raise SceneError(f"{where} = {v!r}: must be {spec.range_text()}{suggest(v, spec.choices)}")
+        return v
+    if k == "table":
+        if not isinstance(v, dict):
+            raise SceneError(f"{where}: expected a table ([...] or {{...}})")
         return v
     if k == "vec2":
         if not isinstance(v, (list, tuple)) or len(v) != 2:

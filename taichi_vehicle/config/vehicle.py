@@ -208,6 +208,12 @@ def load_vehicle(path: Path) -> VehicleSpec:
         raw = tomllib.loads(Path(path).read_text())
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"{src}: not valid TOML: {exc}") from None
+    return vehicle_from_tables(raw, src, Path(path).stem)
+
+
+def vehicle_from_tables(raw: dict, src: str, default_name: str = "vehicle") -> VehicleSpec:
+    """Check a vehicle's tables (a file's, or a scene's ``[vehicle.inline]``); errors name
+    ``src``, the part and the key."""
     for k in raw:
         if k not in TOP_KEYS:
             raise SceneError(f"{src}: unknown key {k!r}{suggest(str(k), TOP_KEYS)}; a vehicle file has "
@@ -240,7 +246,7 @@ def load_vehicle(path: Path) -> VehicleSpec:
     for k in ("name", "description"):
         if k in raw and not isinstance(raw[k], str):
             raise SceneError(f"{src}: {k} must be a string")
-    return VehicleSpec(source=src, name=str(raw.get("name", Path(path).stem)),
+    return VehicleSpec(source=src, name=str(raw.get("name", default_name)),
                        description=str(raw.get("description", "")), wheels=tuple(wheels),
                        body_mass=body["mass"], wheelbase=wb, body_com=body["com"], body_box=body["box"],
                        body_inertia=body["inertia"], body_contacts=body["contacts"] or (),
