@@ -177,3 +177,18 @@ def test_the_rover_climbs_a_step_the_car_of_its_wheels_cannot(f64):
         x[vehicle] = a["body_com"][-1, :, 0]
     assert (x["rover6"] > 4.0).all()
     assert x["car4"][0] > 4.0 and x["car4"][1] < 2.0
+
+
+def test_parts_by_name_vary_per_vehicle_in_one_batch():
+    from taichi_vehicle.sweep.spec import resolve_key
+    sc = tv.load_scene("trailer_circle")
+    for named, index in (("vehicle.body.trailer.mass", "vehicle.body.1.mass"),
+                         ("vehicle.joint.hitch.stiffness", "vehicle.joint.0.stiffness"),
+                         ("vehicle.wheel.trailer_left.radius", "vehicle.wheel.5.radius")):
+        info = resolve_key(sc, named)
+        assert info.name == index and info.per_vehicle, named
+    assert resolve_key(sc, "vehicle.joint.hitch.position[2]").component == 2
+    b = build_batch(sc, 2, {"vehicle.body.trailer.mass": np.array([0.3, 0.6])})
+    assert b.group_mass[:, -1].tolist() == pytest.approx([0.3, 0.6])
+    with pytest.raises(Exception, match="cannot be varied"):
+        resolve_key(sc, "vehicle.inline")

@@ -115,6 +115,21 @@ class Scene:
             return (1, (0,) * 4, (), (), False)
         return self.vehicle.topology()
 
+    def canonical_key(self, dotted: str) -> str:
+        """A wheel, body or joint key with the part named (``vehicle.body.trailer.mass``,
+        ``vehicle.wheel.front_left.radius``) as its index form (``vehicle.body.1.mass``); any
+        other key as it is."""
+        parts = dotted.split(".")
+        spec = self.vehicle
+        if (spec is None or len(parts) != 4 or parts[0] != "vehicle" or parts[2].isdigit()
+                or parts[1] not in ("wheel", "body", "joint")):
+            return dotted
+        names = {"wheel": [w["name"] for w in spec.wheels], "body": list(spec.body_names),
+                 "joint": [j["name"] for j in spec.joints]}[parts[1]]
+        if parts[2] in names and parts[2] != "":
+            return ".".join([parts[0], parts[1], str(names.index(parts[2])), parts[3]])
+        return dotted
+
     def _part_value(self, dotted: str):
         """A vehicle file's wheel, link body or joint value (``vehicle.wheel.2.radius``)."""
         if self.vehicle is None:

@@ -266,7 +266,7 @@ def _per_vehicle_shape(spec: Key, n_wheels: int) -> tuple:
 
 def resolve_values(scene: Scene, n: int, per_vehicle: dict | None) -> dict:
     """Arrays of B values for every per-vehicle key: given ones checked, others broadcast."""
-    per_vehicle = dict(per_vehicle or {})
+    per_vehicle = {scene.canonical_key(k): v for k, v in (per_vehicle or {}).items()}  # parts by name too
     allowed = scene.per_vehicle_keys()
     W = scene.n_wheels
     out = {}

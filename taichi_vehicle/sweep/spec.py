@@ -44,6 +44,7 @@ MAX_CHUNK = 32768          # keeps the simulator's record buffer >= 25 frames (s
 _REFUSED = {
     "run.vehicles": "the number of vehicles is the number of sweep points",
     "run.precision": "the precision is fixed per process: run one sweep per precision (--fp)",
+    "vehicle.inline": "a table of tables: vary vehicle.file, or the vehicle's numbers (vehicle.wheel.0.radius, ...)",
 }
 _COMPONENTS = {"x": 0, "y": 1, "z": 2}
 
@@ -64,7 +65,8 @@ class KeyInfo:
 def valid_keys(scene: Scene) -> list[str]:
     keys = [f"{s}.{k}" for s, sec in SCHEMA.items() for k in sec]
     keys += [f"ground.params.{p}" for p in scene.values["ground"]["params"]]
-    keys += [k for k in scene.per_vehicle_keys() if k.startswith(("ground.terrain_params.", "vehicle.wheel."))]
+    keys += [k for k in scene.per_vehicle_keys()
+             if k.startswith(("ground.terrain_params.", "vehicle.wheel.", "vehicle.body.", "vehicle.joint."))]
     return keys
 
 
@@ -80,6 +82,7 @@ def resolve_key(scene: Scene, name: str, where: str = "--vary") -> KeyInfo:
         if last in _COMPONENTS and head.count(".") == 1 and head.split(".")[1] in SCHEMA.get(
                 head.split(".")[0], {}):
             text, component = head, _COMPONENTS[last]
+    text = scene.canonical_key(text)           # vehicle.body.trailer.mass -> vehicle.body.1.mass
     keys = valid_keys(scene)
     if text not in keys:
         raise SweepError(f"{where} {name}: unknown key{suggest(text, keys)}; keys that can be "
@@ -88,7 +91,7 @@ def resolve_key(scene: Scene, name: str, where: str = "--vary") -> KeyInfo:
         raise SweepError(f"{where} {name}: cannot be varied ({_REFUSED[text]})")
     sec, _, key = text.partition(".")
     spec = key_spec(text)
-    per_vehicle = key.startswith(("params.", "terrain_params.", "wheel.")) or spec.per_vehicle
+    per_vehicle = key.startswith(("params.", "terrain_params.", "wheel.", "body.", "joint.")) or spec.per_vehicle
     current = scene[text]
     if component is not None:
         size = {"vec3": 3, "torque": scene.n_wheels}.get(spec.kind, 3 if isinstance(current, tuple) else 0)
