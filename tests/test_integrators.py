@@ -343,7 +343,7 @@ def test_coupled_solve_equals_the_dense_system():
     delta = [0.3, -0.2, 0.0, 0.0]
     fw = [rng.normal(size=6) for _ in range(4)]
     fb = rng.normal(size=6)
-    S, rhs, ys, Ts = m["M_b"][0].copy(), h * fb, [], []
+    S, rhs, ys, Ts = m["M_b"][0, 0].copy(), h * fb, [], []
     for w in range(4):
         y, r, K, T = wheel_part_py(list(m["A_inv"][0, w].ravel()), list(m["P"][0, w].ravel()),
                                    list(m["G"][0, w].ravel()), np.cos(delta[w]), np.sin(delta[w]),

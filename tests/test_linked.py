@@ -60,18 +60,27 @@ def test_bad_bodies_and_joints_are_refused_naming_the_file_and_part(tmp_path, te
     assert msg in str(e.value) and "v.toml" in str(e.value)
 
 
-def test_the_coupled_spoke_schemes_are_refused_for_joints_and_the_recommendation_takes_them(tmp_path):
-    for scheme in ("implicit_spokes", "implicit_spokes_friction"):
-        with pytest.raises(SceneError, match="cannot take a vehicle of several bodies.*implicit_friction"):
-            tv.load_scene("trailer_circle", {"run.integrator": scheme})
+def test_the_recommended_step_holds_the_joints(tmp_path):
+    """Damped spokes with a hitch: the coupled spoke scheme (one solve a body, the joints
+    explicit) at its usual step, which the hitch allows; a hitch of 1e8 N/m shortens it."""
     sc = tv.load_scene("trailer_circle")
     rec = recommended(sc)
-    assert rec["integrator"] == "implicit_friction" and rec["class"] == "joints"
-    assert rec["dt"] <= joint_dt_limit(sc) and rec["dt"] <= 2e-3
+    assert rec == {"integrator": "implicit_spokes_friction", "dt": 1e-3, "class": "damped"}
+    assert rec["dt"] <= joint_dt_limit(sc)
     stiff = tv.load_scene("trailer_circle", {"vehicle.file": str(_write(tmp_path, TRAILER.replace(
         "stiffness = 1e4", "stiffness = 1e8")))})
     assert recommended(stiff)["dt"] <= joint_dt_limit(stiff) < 1e-4
     assert joint_dt_limit(tv.load_scene("cosine_wave")) == np.inf
+
+
+def test_tilted_steering_axes_refuse_the_coupled_schemes_and_the_recommendation_avoids_them(tmp_path):
+    car = (VEHICLES / "car4.toml").read_text().replace("steer = 1.0", "steer = 1.0\ncaster_angle = 5.0")
+    p = _write(tmp_path, car, "caster.toml")
+    for scheme in ("implicit_spokes", "implicit_spokes_friction"):
+        with pytest.raises(SceneError, match="kingpin or caster angles; use one of.*implicit_friction"):
+            tv.load_scene("truck_braking", {"vehicle.file": str(p), "run.integrator": scheme})
+    rec = recommended(tv.load_scene("truck_braking", {"vehicle.file": str(p)}))   # damped spokes
+    assert rec["integrator"] == "implicit_friction" and rec["class"] == "tilted" and rec["dt"] < 1e-4
 
 
 # ---------------------------------------------------------------- the builder
@@ -147,19 +156,36 @@ def test_the_rings_of_the_bodies_meet_at_the_hitch():
     assert Topology.of_batch(build_batch(tv.load_scene("cosine_wave"), 1)).n_points == 88
 
 
+def test_the_trailer_circle_at_the_recommended_scheme_and_step(f64):
+    """implicit_spokes_friction at dt = 1e-3 (20x the scene's): the same circles within 1 %
+    (measured: hitch 6.905 against 6.915 m, trailer axle 6.289 against 6.291 m)."""
+    base = tv.load_scene("trailer_circle")
+    rec = recommended(base)
+    sc = scene("trailer_circle", run__integrator=rec["integrator"], run__dt=rec["dt"])
+    a = tv.Simulator(sc, n_vehicles=1).run().as_arrays()
+    r_h, r_t = _circles(sc, a)
+    assert r_h == pytest.approx(6.915, rel=0.01) and r_t == pytest.approx(6.291, rel=0.01)
+
+
+def _circles(sc, a) -> tuple:
+    """The steady radii (after 15 s) of the hitch and of the trailer's axle centre."""
+    b = build_batch(sc, 1)
+    hitch = a["body_com"][:, 0] + np.einsum("fij,j->fi", a["body_R"][:, 0], b.joint_anchor[0, 0, 0])
+    axle_local = b.kingpin[0, 4:].mean(axis=0)               # the trailer's wheel centres from its COM
+    axle = a["link_com"][:, 0, 0] + np.einsum("fij,j->fi", a["link_R"][:, 0, 0], axle_local)
+    steady = a["t"] > 15.0
+    return circle_fit(hitch[steady, :2])[1], circle_fit(axle[steady, :2])[1]
+
+
 # ---------------------------------------------------------------- manoeuvres
 def test_trailer_axle_circle_is_sqrt_hitch_radius2_minus_lt2(f64):
     """Steady low-speed circle: the trailer's axle centre on sqrt(R_h^2 - L_t^2), R_h the
     hitch's radius, L_t = 3 m (within 5 %; measured 1.000)."""
     sc = scene("trailer_circle")
     a = tv.Simulator(sc, n_vehicles=1).run().as_arrays()
+    r_h, r_t = _circles(sc, a)
     b = build_batch(sc, 1)
-    hitch = a["body_com"][:, 0] + np.einsum("fij,j->fi", a["body_R"][:, 0], b.joint_anchor[0, 0, 0])
-    axle_local = b.kingpin[0, 4:].mean(axis=0)               # the trailer's wheel centres from its COM
-    axle = a["link_com"][:, 0, 0] + np.einsum("fij,j->fi", a["link_R"][:, 0, 0], axle_local)
-    steady = a["t"] > 15.0
-    _, r_h = circle_fit(hitch[steady, :2])
-    _, r_t = circle_fit(axle[steady, :2])
+    axle_local = b.kingpin[0, 4:].mean(axis=0)
     L_t = np.linalg.norm(b.joint_anchor[0, 0, 1] - axle_local)
     assert L_t == pytest.approx(3.0)
     assert r_t == pytest.approx(np.sqrt(r_h ** 2 - L_t ** 2), rel=0.05)

@@ -71,9 +71,9 @@ def _damping_per_mass(scene) -> float:
                for i in range(spec.n_wheels))
 
 
-#: the schemes that take several bodies joined by joints (the coupled spoke solve is one
-#: body's and its wheels': implicit_spokes and implicit_spokes_friction do not)
-JOINT_SCHEMES = tuple(k for k, v in INTEGRATORS.items() if not v["implicit_spokes"])
+#: the schemes that take tilted steering axes (kingpin, caster angles): the coupled spoke
+#: solve turns wheels about z (implicit_spokes and implicit_spokes_friction do not)
+TILT_SCHEMES = tuple(k for k, v in INTEGRATORS.items() if not v["implicit_spokes"])
 
 
 def joint_dt_limit(scene) -> float:
@@ -96,18 +96,18 @@ def joint_dt_limit(scene) -> float:
 def recommended(scene) -> dict:
     """``{"integrator", "dt", "class"}`` recommended for ``scene``: "damped" where its spoke
     dashpots are stiff at the undamped class's step (:func:`stiff_dashpots`), else
-    "undamped"; the step shortened if needed so that ``run.frame_interval`` stays a whole
-    number of steps. A vehicle of several bodies (joints) gets implicit_friction, the best
-    scheme that takes joints, at a step where its dashpots are not stiff and its joints hold
-    (:func:`joint_dt_limit`): class "joints"."""
+    "undamped"; the step shortened to half the joints' bound where a vehicle's joints need it
+    (:func:`joint_dt_limit`) and so that ``run.frame_interval`` stays a whole number of steps.
+    A damped vehicle with tilted steering axes, which the coupled spoke schemes do not take,
+    gets implicit_friction at a step where its dashpots are not stiff (class "tilted")."""
     cls = "damped" if stiff_dashpots(scene, RECOMMENDED["undamped"]["dt"]) else "undamped"
     rec = dict(RECOMMENDED[cls])
-    if scene.vehicle is not None and scene.vehicle.n_bodies > 1:
+    spec = scene.vehicle
+    if spec is not None and spec.tilted_steering and rec["integrator"] not in TILT_SCHEMES:
         n_spokes = 2 * scene["vehicle.rim_points"]
-        Dm = _damping_per_mass(scene)
-        dash = 0.4 / (Dm * n_spokes) if Dm > 0 else math.inf
-        cls, rec = "joints", {"integrator": "implicit_friction",
-                              "dt": min(RECOMMENDED["undamped"]["dt"], dash, joint_dt_limit(scene))}
+        cls, rec = "tilted", {"integrator": "implicit_friction",
+                              "dt": min(RECOMMENDED["undamped"]["dt"], 0.4 / (_damping_per_mass(scene) * n_spokes))}
+    rec["dt"] = min(rec["dt"], joint_dt_limit(scene))
     fi = scene["run.frame_interval"]
     n = max(1, math.ceil(fi / rec["dt"] - 1e-9))
     return {"integrator": rec["integrator"], "dt": fi / n, "class": cls}

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ..ground import BUNDLED, GroundExpressionError, parse_ground
 from ..terrain import TerrainError, validate_params
-from .integrators import JOINT_SCHEMES
+from .integrators import TILT_SCHEMES
 from .vehicle import (CAR_ONLY, VehicleSpec, load_vehicle, part_default, part_spec, resolve_vehicle_path,
                       vehicle_from_tables, wheel_keys)
 from .schema import (NONNEG, POS, SCHEMA, SECTIONS, TERRAIN_GENERATORS, Key, SceneError, _check_number,  # noqa: F401
@@ -277,15 +277,10 @@ def _check_vehicle(values: dict, given: dict, source: str) -> None:
             v["body_mass"] = spec.body_mass
         n_wheels = spec.n_wheels
         scheme = values["run"]["integrator"]
-        if spec.n_bodies > 1 and scheme not in JOINT_SCHEMES:
-            raise SceneError(f"{source}: run.integrator = {scheme!r} cannot take a vehicle of several bodies "
-                             f"({path.name}: {', '.join(spec.body_names)}): its coupled spoke solve is one "
-                             f"body's; use one of {', '.join(JOINT_SCHEMES)} (--fast picks implicit_friction "
-                             f"and a time step the joints hold)")
-        if spec.tilted_steering and scheme not in JOINT_SCHEMES:
+        if spec.tilted_steering and scheme not in TILT_SCHEMES:
             raise SceneError(f"{source}: run.integrator = {scheme!r} turns steered wheels about vertical axes "
                              f"only, and {path.name} gives kingpin or caster angles; use one of "
-                             f"{', '.join(JOINT_SCHEMES)}")
+                             f"{', '.join(TILT_SCHEMES)}")
     tq = values["control"]["wheel_torque"]
     if isinstance(tq, tuple) and len(tq) != n_wheels:
         raise SceneError(f"{source}: control.wheel_torque = {list(tq)}: {len(tq)} torques for a vehicle "

@@ -57,7 +57,8 @@ def spoke_blocks(rim_offset, axle_offset, kingpin, damping):
 
 
 def coupled_matrices(batch, dt: float, theta: float = 1.0) -> dict:
-    """``{A_inv, P, G, Q}`` (B, W, 6, 6) and the body's ``M_b`` (B, 6, 6) for time step ``dt``
+    """``{A_inv, P, G, Q}`` (B, W, 6, 6) and each body's ``M_b`` (B, N, 6, 6; the paper's car:
+    N = 1, ``M_b[:, 0]`` its body's) for time step ``dt``
     and the theta method's ``theta`` (see the module docstring); zero damping gives
     A_inv = M_w^-1 and P = G = Q = 0."""
     h = float(dt)
@@ -73,7 +74,8 @@ def coupled_matrices(batch, dt: float, theta: float = 1.0) -> dict:
     G = h * C22 - h * h * C21 @ A_inv @ C12
     G = 0.5 * (G + np.swapaxes(G, -1, -2))
     Q = h * A_inv @ C12
-    Mb = np.zeros((B, 6, 6))
-    Mb[:, :3, :3] = batch.group_mass[:, W, None, None] * np.eye(3)
-    Mb[:, 3:, 3:] = batch.group_inertia[:, W]
+    N = batch.n_bodies
+    Mb = np.zeros((B, N, 6, 6))
+    Mb[:, :, :3, :3] = batch.group_mass[:, W:, None, None] * np.eye(3)
+    Mb[:, :, 3:, 3:] = batch.group_inertia[:, W:]
     return {"A_inv": A_inv, "P": P, "G": G, "Q": Q, "M_b": Mb}

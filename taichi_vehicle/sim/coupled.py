@@ -29,75 +29,87 @@ class CoupledWheels:
         return c, sn
 
     @ti.func
+    def _on_body(self, w, G):
+        """Whether wheel ``w`` hangs on body group ``G`` (always, for a vehicle of one body)."""
+        on = True
+        if ti.static(self.n_bodies > 1):
+            on = self._host(w) == G
+        return on
+
+    @ti.func
     def _coupled_wheels(self, d: ti.template(), pk, q, dt, xb, vb, wb, Rb, alive, steer, throttle, brake, push, ok,
-                        vmax2):
-        """Stage 4 with the spoke dashpots implicit: the wheels' explicit forces, the coupled
-        solve, each wheel's implicit spoke forces and its integration; the push on the body
-        with its wheels' part added, and ``ok`` false in lanes whose wheel ran away."""
+                        vmax2, G):
+        """Stage 4 with the spoke dashpots implicit for body group ``G`` (state ``xb``, ``vb``,
+        ``wb``, ``Rb``) and the wheels on it: their explicit forces, the coupled solve, each
+        wheel's implicit spoke forces and its integration; the push on the body with its
+        wheels' part added, and ``ok`` false in lanes whose wheel ran away. (Several bodies:
+        one such solve a body, the joints' forces explicit in its push, linked.py.)"""
         m, s, sp = d.m, d.s, d.sp
         Fb, Tb, deepest = push.F, push.T, push.deepest
         h = vmax2 * 0.0 + dt
-        S = load_rows(sp.M_b, (pk,), 36)
+        S = load_rows(sp.M_b, (pk, G - self.body), 36)
         rhs = ti.Matrix.rows([h * 0.0] * 6)
         for w in range(self.n_wheels):
-            wf = self._wheel_forces(d, pk, q, w, dt, xb, vb, wb, Rb, steer, throttle, brake, ti.static(self.body))
-            Fw, Tw, Fs, Ts, dw, fn_sum, Rw = wf.F, wf.T, wf.Fs, wf.Ts, wf.deepest, wf.fn, wf.R
-            n_sum, r_sum, brk = wf.n_sum, wf.r_sum, wf.brake
-            deepest = ti.max(deepest, dw)
-            Fb += Fs
-            Tb += Ts
-            c, sn = self._wheel_turn(d, pk, w, steer)
-            fa, ta = rot_zT(c, sn, matTvec(Rb, Fw)), rot_zT(c, sn, matTvec(Rb, Tw))
-            f = ti.Matrix.rows([row(fa, 0) * h, row(fa, 1) * h, row(fa, 2) * h,
-                                row(ta, 0) * h, row(ta, 1) * h, row(ta, 2) * h])
-            y, r, K = wheel_part(load_rows(sp.A_inv, (pk, w), 36), load_rows(sp.P, (pk, w), 36),
-                                 load_rows(sp.G, (pk, w), 36), c, sn, load_rows(m.kingpin, (pk, w), 3), f)
-            rhs += r
-            S += K
-            store_rows(sp.aux, (pk, w), ti.Matrix.rows([row(Fw, 0), row(Fw, 1), row(Fw, 2), row(Tw, 0),
-                                                         row(Tw, 1), row(Tw, 2), row(y, 0), row(y, 1),
-                                                         row(y, 2), row(y, 3), row(y, 4), row(y, 5),
-                                                         row(Rw, 0), row(Rw, 1), row(Rw, 2), row(Rw, 3),
-                                                         row(Rw, 4), row(Rw, 5), row(Rw, 6), row(Rw, 7),
-                                                         row(Rw, 8), fn_sum, c, sn]))
-            if ti.static(self._implicit_friction):
-                store_rows(sp.contact, (pk, w), ti.Matrix.rows([row(n_sum, 0), row(n_sum, 1), row(n_sum, 2),
-                                                                 row(r_sum, 0), row(r_sum, 1), row(r_sum, 2), brk]))
+            if self._on_body(w, G):
+                wf = self._wheel_forces(d, pk, q, w, dt, xb, vb, wb, Rb, steer, throttle, brake, G)
+                Fw, Tw, Fs, Ts, dw, fn_sum, Rw = wf.F, wf.T, wf.Fs, wf.Ts, wf.deepest, wf.fn, wf.R
+                n_sum, r_sum, brk = wf.n_sum, wf.r_sum, wf.brake
+                deepest = ti.max(deepest, dw)
+                Fb += Fs
+                Tb += Ts
+                c, sn = self._wheel_turn(d, pk, w, steer)
+                fa, ta = rot_zT(c, sn, matTvec(Rb, Fw)), rot_zT(c, sn, matTvec(Rb, Tw))
+                f = ti.Matrix.rows([row(fa, 0) * h, row(fa, 1) * h, row(fa, 2) * h,
+                                    row(ta, 0) * h, row(ta, 1) * h, row(ta, 2) * h])
+                y, r, K = wheel_part(load_rows(sp.A_inv, (pk, w), 36), load_rows(sp.P, (pk, w), 36),
+                                     load_rows(sp.G, (pk, w), 36), c, sn, load_rows(m.kingpin, (pk, w), 3), f)
+                rhs += r
+                S += K
+                store_rows(sp.aux, (pk, w), ti.Matrix.rows([row(Fw, 0), row(Fw, 1), row(Fw, 2), row(Tw, 0),
+                                                             row(Tw, 1), row(Tw, 2), row(y, 0), row(y, 1),
+                                                             row(y, 2), row(y, 3), row(y, 4), row(y, 5),
+                                                             row(Rw, 0), row(Rw, 1), row(Rw, 2), row(Rw, 3),
+                                                             row(Rw, 4), row(Rw, 5), row(Rw, 6), row(Rw, 7),
+                                                             row(Rw, 8), fn_sum, c, sn]))
+                if ti.static(self._implicit_friction):
+                    store_rows(sp.contact, (pk, w), ti.Matrix.rows([row(n_sum, 0), row(n_sum, 1), row(n_sum, 2),
+                                                                     row(r_sum, 0), row(r_sum, 1), row(r_sum, 2), brk]))
         # the body: its explicit force and torque (spokes' explicit part included), body frame
         fb, tb = matTvec(Rb, Fb), matTvec(Rb, Tb)
         rhs += ti.Matrix.rows([row(fb, 0) * h, row(fb, 1) * h, row(fb, 2) * h,
                                row(tb, 0) * h, row(tb, 1) * h, row(tb, 2) * h])
         dqb = solve6(S, rhs)
         for w in range(self.n_wheels):
-            a = load_rows(sp.aux, (pk, w), 24)
-            Fw, Tw = vec3(row(a, 0), row(a, 1), row(a, 2)), vec3(row(a, 3), row(a, 4), row(a, 5))
-            y = ti.Matrix.rows([row(a, 6), row(a, 7), row(a, 8), row(a, 9), row(a, 10), row(a, 11)])
-            Rw = ti.Matrix.rows([row(a, 12 + i) for i in ti.static(range(9))])
-            c, sn = row(a, 22), row(a, 23)
-            dqw = wheel_correction(load_rows(sp.Q, (pk, w), 36), c, sn, load_rows(m.kingpin, (pk, w), 3), y, dqb)
-            # the implicit part of the spoke forces: W = M_w dq_w / h - f_w (axle frame)
-            fa, ta = rot_zT(c, sn, matTvec(Rb, Fw)), rot_zT(c, sn, matTvec(Rb, Tw))
-            mw = 1.0 / m.inv_mass[pk, w]
-            Wf = vec3(row(dqw, 0), row(dqw, 1), row(dqw, 2)) * bc(mw / h) - fa
-            Wt = matvec(load_rows(sp.I_w, (pk, w), 9), vec3(row(dqw, 3), row(dqw, 4), row(dqw, 5))) * bc(1.0 / h) - ta
-            Fc, Tc = matvec(Rb, rot_z(c, sn, Wf)), matvec(Rb, rot_z(c, sn, Wt))
-            v2 = vmax2 * 0.0
-            if ti.static(self._implicit_friction):
-                # 4e. the rims' friction, with the wheel's response through its dashpots: an
-                # extra force and torque on the wheel, whose spoke part the body takes
-                k = load_rows(sp.contact, (pk, w), 7)
-                axis = matvec(Rb, rot_z(c, sn, load_rows(m.axle_axis, (pk, w), 3)))
-                Fx, Tx, Fy, Ty = self._braked_friction(d, pk, w, k, row(a, 21), h, dqw, mw, Rb, c, sn, axis, brake)
-                Fr, Tr = body_reaction(Fc + Fy, Tc + Ty, load_rows(s.x, (pk, w), 3), xb)
-                Fb += Fr
-                Tb += Tr
-                v2 = self._integrate_wheel(d, pk, w, dt, Fw + Fc + Fx, Tw + Tc + Tx, Rw, alive, row(a, 21))
-            else:
-                Fr, Tr = body_reaction(Fc, Tc, load_rows(s.x, (pk, w), 3), xb)
-                Fb += Fr
-                Tb += Tr
-                v2 = self._integrate_wheel(d, pk, w, dt, Fw + Fc, Tw + Tc, Rw, alive, row(a, 21))
-            ok = ok & (v2 < vmax2)
+            if self._on_body(w, G):
+                a = load_rows(sp.aux, (pk, w), 24)
+                Fw, Tw = vec3(row(a, 0), row(a, 1), row(a, 2)), vec3(row(a, 3), row(a, 4), row(a, 5))
+                y = ti.Matrix.rows([row(a, 6), row(a, 7), row(a, 8), row(a, 9), row(a, 10), row(a, 11)])
+                Rw = ti.Matrix.rows([row(a, 12 + i) for i in ti.static(range(9))])
+                c, sn = row(a, 22), row(a, 23)
+                dqw = wheel_correction(load_rows(sp.Q, (pk, w), 36), c, sn, load_rows(m.kingpin, (pk, w), 3), y, dqb)
+                # the implicit part of the spoke forces: W = M_w dq_w / h - f_w (axle frame)
+                fa, ta = rot_zT(c, sn, matTvec(Rb, Fw)), rot_zT(c, sn, matTvec(Rb, Tw))
+                mw = 1.0 / m.inv_mass[pk, w]
+                Wf = vec3(row(dqw, 0), row(dqw, 1), row(dqw, 2)) * bc(mw / h) - fa
+                Wt = matvec(load_rows(sp.I_w, (pk, w), 9), vec3(row(dqw, 3), row(dqw, 4), row(dqw, 5))) * bc(1.0 / h) - ta
+                Fc, Tc = matvec(Rb, rot_z(c, sn, Wf)), matvec(Rb, rot_z(c, sn, Wt))
+                v2 = vmax2 * 0.0
+                if ti.static(self._implicit_friction):
+                    # 4e. the rims' friction, with the wheel's response through its dashpots: an
+                    # extra force and torque on the wheel, whose spoke part the body takes
+                    k = load_rows(sp.contact, (pk, w), 7)
+                    axis = matvec(Rb, rot_z(c, sn, load_rows(m.axle_axis, (pk, w), 3)))
+                    Fx, Tx, Fy, Ty = self._braked_friction(d, pk, w, k, row(a, 21), h, dqw, mw, Rb, c, sn, axis, brake)
+                    Fr, Tr = body_reaction(Fc + Fy, Tc + Ty, load_rows(s.x, (pk, w), 3), xb)
+                    Fb += Fr
+                    Tb += Tr
+                    v2 = self._integrate_wheel(d, pk, w, dt, Fw + Fc + Fx, Tw + Tc + Tx, Rw, alive, row(a, 21))
+                else:
+                    Fr, Tr = body_reaction(Fc, Tc, load_rows(s.x, (pk, w), 3), xb)
+                    Fb += Fr
+                    Tb += Tr
+                    v2 = self._integrate_wheel(d, pk, w, dt, Fw + Fc, Tw + Tc, Rw, alive, row(a, 21))
+                ok = ok & (v2 < vmax2)
         return self.Push(F=Fb, T=Tb, deepest=deepest), ok
 
     @ti.func

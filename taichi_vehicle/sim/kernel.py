@@ -238,7 +238,8 @@ class StepKernel(Stages, CoupledWheels, LinkedBodies):
                                 if ti.static(self._implicit_spokes):
                                     # the spoke dashpots implicit, wheels and body together (coupled.py)
                                     push, ok = self._coupled_wheels(d, pk, q, dt, xb, vb, wb, Rb_new, alive, steer,
-                                                                    cmd.throttle, cmd.brake, push, ok, vmax2)
+                                                                    cmd.throttle, cmd.brake, push, ok, vmax2,
+                                                                    ti.static(self.body))
                                 else:
                                     push, ok = self._explicit_wheels(d, pk, q, dt, xb, vb, wb, Rb_new, alive, steer,
                                                                      cmd.throttle, cmd.brake, push, ok, vmax2)

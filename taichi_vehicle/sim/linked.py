@@ -16,7 +16,8 @@ those two gains zero). Per vehicle
 3. the ground on every body's points (its wheels' axle points, its contact points) and the
    joints' forces, into the pushes;
 4. each wheel against the body it hangs on (``_wheel_forces``), integrated; what its spokes
-   and motor put on that body into its push;
+   and motor put on that body into its push (implicit spokes: one coupled solve a body with
+   its wheels, coupled.py, the joints' forces explicit in its push);
 5. integrate every body (split rotation: the second half);
 6. divergence: any body or wheel running away freezes the vehicle.
 
@@ -147,16 +148,29 @@ class LinkedBodies:
         #    and the joints
         for k in range(self.n_joints):
             self._joint(d, pk, k)
-        # 4. each wheel against its body, integrated; its spokes and motor on the body
+        # 4. each wheel against its body, integrated; its spokes and motor on the body (implicit
+        # spokes: each body's coupled solve with its wheels, coupled.py; the joints explicit)
         ok = alive
-        for w in range(W):
-            G = self._host(w)
-            b = self._pose(d, pk, G)
-            wf = self._wheel_forces(d, pk, q, w, dt, b.x, b.v, b.omega, b.R, steer, throttle, brake, G)
-            v2 = self._integrate_wheel(d, pk, w, dt, wf.F, wf.T, wf.R, alive, wf.fn)
-            self._push_on(d, pk, G, wf.Fs, wf.Ts)
-            deepest = ti.max(deepest, wf.deepest)
-            ok = ok & (v2 < vmax2)          # False for NaN
+        if ti.static(self._implicit_spokes):
+            for j in range(N):
+                G = W + j
+                b = self._pose(d, pk, G)
+                push = self.Push(F=load_rows(s.push_F, (pk, j), 3), T=load_rows(s.push_T, (pk, j), 3),
+                                 deepest=deepest)
+                push, ok = self._coupled_wheels(d, pk, q, dt, b.x, b.v, b.omega, b.R, alive, steer, throttle, brake,
+                                                push, ok, vmax2, G)
+                store_rows(s.push_F, (pk, j), push.F)
+                store_rows(s.push_T, (pk, j), push.T)
+                deepest = push.deepest
+        else:
+            for w in range(W):
+                G = self._host(w)
+                b = self._pose(d, pk, G)
+                wf = self._wheel_forces(d, pk, q, w, dt, b.x, b.v, b.omega, b.R, steer, throttle, brake, G)
+                v2 = self._integrate_wheel(d, pk, w, dt, wf.F, wf.T, wf.R, alive, wf.fn)
+                self._push_on(d, pk, G, wf.Fs, wf.Ts)
+                deepest = ti.max(deepest, wf.deepest)
+                ok = ok & (v2 < vmax2)          # False for NaN
         # 5. integrate every body; 6. divergence
         for j in range(N):
             G = W + j

@@ -4,7 +4,7 @@ the constant matrices of :func:`taichi_vehicle.model.spoke_matrices.coupled_matr
 
 Fields:
   A_inv, P, G, Q: (B, W, 36) per wheel, row-major 6x6, for the current dt and the scheme's theta
-  M_b: (B, 36) the body's mass matrix diag(m I, I_body) (body frame)
+  M_b: (B, N, 36) each body's mass matrix diag(m I, I_body) (body frame)
   I_w: (B, W, 9) each wheel's body-frame inertia tensor (its axle-frame one: spin-invariant)
   aux: (B, W, 24) scratch within a step: a wheel's explicit force, torque (world), y = A^-1 h f
     its rotated orientation, its ground normal force and the cos and sin of its steering angle
@@ -26,7 +26,7 @@ class SpokeFields(Bound):
         self.theta = float(theta)
         F, W = lanes.field, batch.n_wheels
         self.A_inv, self.P, self.G, self.Q = (F(dtype, (W, 36)) for _ in range(4))
-        self.M_b = F(dtype, (36,))
+        self.M_b = F(dtype, (batch.n_bodies, 36))
         self.I_w = F(dtype, (W, 9))
         self.aux = F(dtype, (W, 24))
         self.contact = F(dtype, (W, 7))
@@ -38,7 +38,7 @@ class SpokeFields(Bound):
         B, W = batch.n_vehicles, batch.n_wheels
         return [(self.A_inv, m["A_inv"].reshape(B, W, 36)), (self.P, m["P"].reshape(B, W, 36)),
                 (self.G, m["G"].reshape(B, W, 36)), (self.Q, m["Q"].reshape(B, W, 36)),
-                (self.M_b, m["M_b"].reshape(B, 36)),
+                (self.M_b, m["M_b"].reshape(B, batch.n_bodies, 36)),
                 (self.I_w, np.asarray(batch.group_inertia)[:, :W].reshape(B, W, 9))]
 
     def load(self, batch, dt: float) -> None:
