@@ -142,6 +142,16 @@ def test_vehicle_i_of_a_trailer_batch_is_the_vehicle_alone(f64):
     for k in ("body_com", "wheel_spin", "link_com", "link_R"):
         np.testing.assert_array_equal(batch[k][:, 1:2], alone[k], err_msg=k)
     assert batch["link_com"].shape == (16, 3, 1, 3) and batch["link_R"].shape == (16, 3, 1, 3, 3)
+    # a reset of vehicle 1 with another trailer (by name): the same as that vehicle alone
+    sim = tv.Simulator(sc, n_vehicles=3, per_vehicle=pv)
+    sim.step(500)
+    sim.reset_vehicles(np.array([False, True, False]), {"vehicle.body.trailer.mass": [0.7]})
+    one = tv.Simulator(sc, n_vehicles=1, per_vehicle={**{k: v[1:2] for k, v in pv.items()},
+                                                       "vehicle.body.1.mass": np.array([0.7])})
+    sim.step(500)
+    one.step(500)
+    for k in ("x", "v", "L"):
+        np.testing.assert_array_equal(sim.body_state()[k][1:2], one.body_state()[k], err_msg=k)
 
 
 def test_the_rings_of_the_bodies_meet_at_the_hitch():

@@ -117,6 +117,14 @@ class Batch:
         """The body's group index (after the wheels)."""
         return self.n_wheels
 
+    #: the arrays that are topology, not per vehicle (no batch axis, whatever their length)
+    TOPOLOGY = ("wheel_host", "contact_host")
+
+    def per_vehicle_arrays(self) -> dict:
+        """Every array with a batch axis (first), by field name."""
+        return {k: v for k, v in vars(self).items()
+                if isinstance(v, np.ndarray) and k not in self.TOPOLOGY and v.ndim >= 1 and v.shape[0] == self.n_vehicles}
+
     @property
     def n_bodies(self) -> int:
         """N, the rigid bodies beside the wheels (groups W..W+N-1; the paper's car: 1)."""

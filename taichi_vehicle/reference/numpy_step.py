@@ -114,7 +114,7 @@ def slice_batch(batch, index):
     kw = {}
     for f in dataclasses.fields(batch):
         v = getattr(batch, f.name)
-        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == B:
+        if isinstance(v, np.ndarray) and f.name not in batch.TOPOLOGY and v.ndim >= 1 and v.shape[0] == B:
             kw[f.name] = v[idx].copy()
         elif f.name == "values":
             kw[f.name] = {k: (a[idx].copy() if isinstance(a, np.ndarray) and a.shape[:1] == (B,) else a)

@@ -24,6 +24,7 @@ def reset_vehicles(sim, mask, per_vehicle: dict | None = None) -> None:
     allowed = sim.scene.per_vehicle_keys()
     values = {k: v.copy() for k, v in sim._per_vehicle.items()}   # kept only if all is well
     for k, v in (per_vehicle or {}).items():
+        k = sim.scene.canonical_key(k)                 # a wheel, body or joint by name too
         if k not in allowed:
             raise SceneError(f"reset_vehicles: per-vehicle key {k!r} cannot vary per vehicle"
                              f"{suggest(str(k), allowed)}; keys that can: {', '.join(allowed)}")
@@ -78,10 +79,8 @@ def _terrain_rows(sim, sub: Batch) -> None:
 def _set_batch_rows(sim, sub: Batch, rows: np.ndarray) -> None:
     """Copy a batch of ``len(rows)`` vehicles into rows ``rows`` of this one's arrays."""
     b = sim.batch
-    for name, arr in vars(sub).items():
-        full = getattr(b, name)
-        if isinstance(arr, np.ndarray) and isinstance(full, np.ndarray) and full.shape[:1] == (sim.n_vehicles,):
-            full[rows] = arr
+    for name, full in b.per_vehicle_arrays().items():
+        full[rows] = getattr(sub, name)
     for key, v in sub.values.items():
         if isinstance(v, dict):
             b.values[key]["value"][rows] = v["value"]
