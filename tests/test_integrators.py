@@ -364,7 +364,7 @@ def test_coupled_solve_equals_the_dense_system():
         A[24:, i:i + 6] = T.T @ (h * C12[0, w].T)
         A[24:, 24:] += T.T @ (h * C22[0, w]) @ T
         bb[i:i + 6] = h * fw[w]
-    A[24:, 24:] += m["M_b"][0]
+    A[24:, 24:] += m["M_b"][0, 0]
     bb[24:] = h * fb
     x = np.linalg.solve(A, bb)
     np.testing.assert_allclose(dqb, x[24:], atol=1e-12 * np.abs(x).max())

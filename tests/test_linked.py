@@ -118,7 +118,7 @@ def test_a_rover_chassis_without_wheels_weighs_its_mass():
 
 # ---------------------------------------------------------------- the kernel
 def test_implicit_friction_with_a_hitch_matches_its_reference(f64):
-    """The scheme the recommendation picks for joints, against its reference
+    """implicit_friction (the undamped class's scheme) with the hitch, against its reference
     (test_implicit_friction.py's tolerances)."""
     sc = scene("cosine_wave", vehicle__file="car_trailer", run__integrator="implicit_friction", run__dt=1e-3)
     pv = {"initial.wheel_spin": np.array([3.0, 6.0])}
@@ -134,18 +134,19 @@ def test_implicit_friction_with_a_hitch_matches_its_reference(f64):
 
 
 def test_vehicle_i_of_a_trailer_batch_is_the_vehicle_alone(f64):
+    """(Two vehicles: the kind of the scene smoke test, compiled once.)"""
     sc = scene("trailer_circle", run__duration=0.3)
-    pv = {"vehicle.body.1.mass": np.array([0.5, 0.9, 0.3]), "vehicle.joint.0.stiffness": np.array([1e4, 5e3, 2e4]),
-          "vehicle.wheel.4.radius": np.array([1.0, 0.8, 1.1])}
-    batch = tv.Simulator(sc, n_vehicles=3, per_vehicle=pv).run().as_arrays()
+    pv = {"vehicle.body.1.mass": np.array([0.5, 0.9]), "vehicle.joint.0.stiffness": np.array([1e4, 5e3]),
+          "vehicle.wheel.4.radius": np.array([1.0, 0.8])}
+    batch = tv.Simulator(sc, n_vehicles=2, per_vehicle=pv).run().as_arrays()
     alone = tv.Simulator(sc, n_vehicles=1, per_vehicle={k: v[1:2] for k, v in pv.items()}).run().as_arrays()
     for k in ("body_com", "wheel_spin", "link_com", "link_R"):
         np.testing.assert_array_equal(batch[k][:, 1:2], alone[k], err_msg=k)
-    assert batch["link_com"].shape == (16, 3, 1, 3) and batch["link_R"].shape == (16, 3, 1, 3, 3)
+    assert batch["link_com"].shape == (16, 2, 1, 3) and batch["link_R"].shape == (16, 2, 1, 3, 3)
     # a reset of vehicle 1 with another trailer (by name): the same as that vehicle alone
-    sim = tv.Simulator(sc, n_vehicles=3, per_vehicle=pv)
+    sim = tv.Simulator(sc, n_vehicles=2, per_vehicle=pv)
     sim.step(500)
-    sim.reset_vehicles(np.array([False, True, False]), {"vehicle.body.trailer.mass": [0.7]})
+    sim.reset_vehicles(np.array([False, True]), {"vehicle.body.trailer.mass": [0.7]})
     one = tv.Simulator(sc, n_vehicles=1, per_vehicle={**{k: v[1:2] for k, v in pv.items()},
                                                        "vehicle.body.1.mass": np.array([0.7])})
     sim.step(500)

@@ -164,17 +164,33 @@ def test_car4_as_a_file_is_the_car_bit_for_bit(f64):
 
 
 # ---------------------------------------------------------------- kernel against the NumPy reference
-@pytest.mark.parametrize("vehicle, spin, mu", [("trike", 10.0, 0.0), ("truck6", 6.0, 0.5), ("car_trailer", 6.0, 0.5),
-                                             ("rover6", 6.0, 0.0)])
+@pytest.mark.parametrize("vehicle, spin, mu", [("trike", 10.0, 0.0), ("truck6", 6.0, 0.5)])
 def test_the_kernel_matches_the_numpy_reference_on_other_vehicles(f64, vehicle, spin, mu):
-    """To round-off while no contact sticks (test_reference.py says why; the trike's and the
-    rover's contacts stick within 20 steps in this valley with friction, so they run
-    frictionless). The car with a trailer on its ball hitch, the rover on its four pins."""
+    """To round-off while no contact sticks (test_reference.py says why; the trike's contacts
+    stick within 20 steps in this valley with friction, so it runs frictionless)."""
     sc = scene("cosine_wave", vehicle__file=vehicle, initial__wheel_spin=spin, ground__friction=mu,
                run__duration=0.2)
-    pv = {"control.wheel_torque": np.array([0.0, 0.4, 0.8])}
-    sim = tv.Simulator(sc, n_vehicles=3, per_vehicle=pv)
-    ref = NumpyReference(sc, build_batch(sc, 3, pv), stick_speed=0.1)
+    _matches_the_reference(sc, 3)
+
+
+@pytest.mark.parametrize("name, mu", [("trailer_circle", 0.5), ("step_climb", 0.0)])
+def test_the_kernel_matches_the_numpy_reference_with_joints(f64, name, mu):
+    """The car with a trailer on its ball hitch (on its circle's plane), the rover on its four
+    pins (over its step, frictionless: its contacts stick with friction); the commands off (the
+    reference has no motor or steering). The joints hold within a centimetre."""
+    sc = scene(name, initial__wheel_spin=6.0, ground__friction=mu, control__throttle=0.0, control__steer=0.0,
+               initial__velocity=[1.0, 0.0, 0.0], run__duration=0.2)
+    sim = _matches_the_reference(sc, 2)
+    X, n = sim.points(), sim.batch.n_points
+    assert sim.batch.n_joints and np.abs(X[:, n::2] - X[:, n + 1::2]).max() < 0.01
+
+
+def _matches_the_reference(sc, B: int):
+    """B vehicles of ``sc`` (extra wheel torques 0, 0.4, 0.8, ...), 2,000 steps in 4 launches:
+    the kernel within 1e-9 of the NumPy reference while no contact sticks."""
+    pv = {"control.wheel_torque": 0.4 * np.arange(B)}
+    sim = tv.Simulator(sc, n_vehicles=B, per_vehicle=pv)
+    ref = NumpyReference(sc, build_batch(sc, B, pv), stick_speed=0.1)
     for _ in range(4):
         sim.step(500)
         ref.step(500)
@@ -183,10 +199,8 @@ def test_the_kernel_matches_the_numpy_reference_on_other_vehicles(f64, vehicle, 
     for k in ("x", "v", "L"):
         scale = np.abs(ref.body_state()[k]).max()
         assert np.abs(st[k] - ref.body_state()[k]).max() <= 1e-9 * scale, k
-    assert st["x"].shape == (3, sc.n_wheels + sc.n_bodies, 3)
-    if sim.batch.n_joints:                 # the joints held: each joint's two copies within a centimetre
-        X, n = sim.points(), sim.batch.n_points
-        assert np.abs(X[:, n::2] - X[:, n + 1::2]).max() < 0.01
+    assert st["x"].shape == (B, sc.n_wheels + sc.n_bodies, 3)
+    return sim
 
 
 def test_vehicle_i_of_a_truck_batch_is_the_truck_alone(f64):
