@@ -3,17 +3,21 @@
 Everything here is plain NumPy, vectorised over the batch axis (first axis, B);
 :mod:`taichi_vehicle.sim.fields` copies the result into Taichi fields.
 
-Topology is data: a batch has ``n_wheels`` wheels (W), groups ``0..W-1`` the wheels and
-group ``W`` (``Batch.body``) the body. The paper's car has W = 4 (front right, front left, rear
-right, rear left: x = +hl, +hl, -hl, -hl; y = -hw, +hw, -hw, +hw).
-Points: wheel w's rim points are ``w*n_rim + r``; the body's 2W axle points follow,
-wheel w's two axle ends being ``W*n_rim + 2*w`` (y - half_axle) and ``+ 1`` (y + half_axle).
+Topology is data: a batch has ``n_wheels`` wheels (W) and ``n_bodies`` bodies (N), groups
+``0..W-1`` the wheels and ``W..W+N-1`` the bodies, group ``W`` (``Batch.body``) the main one;
+each wheel hangs on one body (``wheel_host``), joints join bodies (``joint_*``). The paper's
+car has W = 4 (front right, front left, rear right, rear left: x = +hl, +hl, -hl, -hl;
+y = -hw, +hw, -hw, +hw) and N = 1.
+Points: wheel w's rim points are ``w*n_rim + r``; the 2W axle points follow (each on its
+wheel's body), wheel w's two axle ends being ``W*n_rim + 2*w`` (y - half_axle) and ``+ 1``
+(y + half_axle); for drawing, each joint's point on its two bodies after them (``n_drawn``).
 Springs: each rim point to both axle points of its wheel.
 
 Wheel roles are data: ``wheel_driven``, ``wheel_steered`` and ``wheel_braked`` (B, W) masks
 (front wheels steered, ``vehicle.driven`` driven, all braked), so another layout changes
-the Model, not the kernel. Steered wheels turn about the body's z axis through their centre
-(``kingpin``). Controls are piecewise-linear schedules (``schedule_t``, ``schedule_v``).
+the Model, not the kernel. Steered wheels turn about their body's z axis through their centre
+(``kingpin``), or about a tilted axis (``steer_axis``: a vehicle file's kingpin and caster
+angles). Controls are piecewise-linear schedules (``schedule_t``, ``schedule_v``).
 
 Initial placement (``initial.place_on_ground``, the start-below-ground check) is in
 :mod:`taichi_vehicle.model.placement`.
@@ -53,8 +57,8 @@ class Batch:
     spring_rest: np.ndarray      # (B, W, n_rim, 2) rest length of rim point -> axle end 0/1
     spring_stiffness: np.ndarray  # (B, W) S of each wheel's spokes
     spring_damping: np.ndarray   # (B, W) D of each wheel's spokes
-    group_mass: np.ndarray       # (B, W + 1)
-    group_inertia: np.ndarray    # (B, W + 1, 3, 3) body-frame inertia tensor about the COM
+    group_mass: np.ndarray       # (B, W + N): the wheels, then the N bodies
+    group_inertia: np.ndarray    # (B, W + N, 3, 3) body-frame inertia tensor about the COM
     ground_params: np.ndarray    # (B, P) in the order of scene.ground_expr.param_names
     ground_stiffness: np.ndarray  # (B,)
     ground_friction: np.ndarray  # (B,)
@@ -63,10 +67,10 @@ class Batch:
     gravity: np.ndarray          # (B,)
     max_speed: np.ndarray        # (B,)
     # initial state
-    x: np.ndarray                # (B, W + 1, 3) group centres of mass
-    v: np.ndarray                # (B, W + 1, 3)
-    L: np.ndarray                # (B, W + 1, 3) angular momentum about each COM
-    R: np.ndarray                # (B, W + 1, 3, 3) orientation (body frame -> world)
+    x: np.ndarray                # (B, W + N, 3) group centres of mass
+    v: np.ndarray                # (B, W + N, 3)
+    L: np.ndarray                # (B, W + N, 3) angular momentum about each COM
+    R: np.ndarray                # (B, W + N, 3, 3) orientation (body frame -> world)
     # control
     wheel_torque: np.ndarray     # (B, W)
     drive_mode: np.ndarray       # (B,) int: 0 axle, 1 external_world_y
