@@ -86,8 +86,9 @@ def write_outputs(out: Path, scene, sim, rec, timings: dict, plot_vehicles=None,
         topo = {"springs": sim.batch.springs(), "point_group": sim.batch.point_group(),
                 "n_rim": np.int64(sim.n_rim), "n_wheels": np.int64(sim.batch.n_wheels),
                 "wheel_centres": sim.batch.kingpin[0]}
-        if sim.batch.body_lines() is not None:       # several bodies: their rings and joints
-            topo["body_lines"] = sim.batch.body_lines()
+        lines = sim.batch.body_lines()
+        if lines is not None:                         # several bodies: their rings and joints
+            topo["body_lines"] = lines
     pen, flagged = penetration_report(scene, sim)
     save_npz(out / "trajectory.npz", status=st["status"], ground_params=sim.batch.ground_params,
              max_penetration_rel=pen, wheel_contact=arrays["wheel_normal_force"] > 0,
